@@ -1,0 +1,3 @@
+from georay.cli import entry_point
+
+entry_point()

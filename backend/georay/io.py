@@ -1,0 +1,122 @@
+"""File I/O shared by every command: atomic outputs and GeoTIFF writing.
+
+Outputs are written under a temporary name in the destination folder and renamed when
+complete, so a cancelled or failed run never leaves a file that looks finished (DESIGN.md §2).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from georay.errors import BadInput
+
+NODATA = -9999.0
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; rename it to ``path`` only on success.
+
+    Sidecar files GDAL writes next to the temporary file (``.aux.xml``, ``.ovr``) are moved
+    or removed with it.
+    """
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.exists():
+        raise BadInput(f"output folder {parent} does not exist: create it or choose another path")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".partial{path.suffix}", dir=parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+        for ext in (".aux.xml", ".ovr"):
+            side = Path(str(tmp) + ext)
+            if side.exists():
+                os.replace(side, Path(str(path) + ext))
+    finally:
+        for leftover in (tmp, Path(str(tmp) + ".aux.xml"), Path(str(tmp) + ".ovr")):
+            if leftover.exists():
+                leftover.unlink()
+
+
+def geotiff_profile(width: int, height: int, crs, transform, dtype="float32", nodata=NODATA, count=1) -> dict:
+    """A rasterio profile for a tiled, compressed single- or multi-band GeoTIFF."""
+    tiled = width >= 256 and height >= 256
+    profile = dict(
+        driver="GTiff",
+        width=int(width),
+        height=int(height),
+        count=count,
+        dtype=dtype,
+        crs=crs,
+        transform=transform,
+        nodata=nodata,
+        compress="deflate",
+        predictor=3 if np.dtype(dtype).kind == "f" else 2,
+        tiled=tiled,
+        BIGTIFF="IF_SAFER",
+    )
+    if tiled:
+        profile.update(blockxsize=256, blockysize=256)
+    return profile
+
+
+def write_geotiff(
+    path: str | os.PathLike,
+    array: np.ndarray,
+    crs,
+    transform,
+    nodata: float | None = NODATA,
+    tags: dict | None = None,
+    band_descriptions: list[str] | None = None,
+    overviews: bool = True,
+    units: str | None = None,
+) -> Path:
+    """Write a 2-D (or [bands, H, W]) array as a tiled, compressed GeoTIFF, atomically.
+
+    Args:
+        path: destination; written under a temporary name, then renamed.
+        array: float or integer raster; NaN is written as ``nodata`` for float rasters.
+        crs, transform: rasterio CRS and affine transform of the grid.
+        nodata: nodata value (``-9999`` by default, DESIGN.md §3).
+        tags: dataset metadata tags (e.g. model, views, datum, control budget).
+        overviews: build internal overviews (factors 2, 4, 8, ... while ≥ 256 px).
+        units: band unit string, e.g. ``"metre"``.
+    """
+    import rasterio
+    from rasterio.enums import Resampling
+
+    data = np.asarray(array)
+    if data.ndim == 2:
+        data = data[None]
+    if nodata is not None and data.dtype.kind == "f":
+        data = np.where(np.isfinite(data), data, nodata).astype(data.dtype, copy=False)
+    count, height, width = data.shape
+    profile = geotiff_profile(width, height, crs, transform, dtype=data.dtype.name, nodata=nodata, count=count)
+    with atomic_output(path) as tmp:
+        with rasterio.open(tmp, "w", **profile) as dst:
+            dst.write(data)
+            if tags:
+                dst.update_tags(**{k: str(v) for k, v in tags.items()})
+            for i in range(count):
+                if band_descriptions:
+                    dst.set_band_description(i + 1, band_descriptions[i])
+                if units:
+                    dst.set_band_unit(i + 1, units)
+            if overviews:
+                factors = []
+                f = 2
+                while min(width, height) // f >= 128:
+                    factors.append(f)
+                    f *= 2
+                if factors:
+                    dst.build_overviews(factors, Resampling.average)
+                    dst.update_tags(ns="rio_overview", resampling="average")
+    return Path(path)
