@@ -72,12 +72,8 @@ def transform_xy(x, y, src_crs, dst_crs):
     return np.asarray(xx), np.asarray(yy)
 
 
-def egm96_grid_path() -> Path:
-    """Path of PROJ's EGM96 grid, searched where PROJ and Debian put it.
-
-    Order: ``$GEORAY_EGM96_GRID``, ``$PROJ_DATA`` / ``$PROJ_LIB``, pyproj's data folders,
-    ``/usr/share/proj``, ``/usr/local/share/proj``.
-    """
+def _geoid_search_paths() -> list[Path]:
+    """Where to look for the EGM96 grid, in order."""
     candidates = []
     env = os.environ.get("GEORAY_EGM96_GRID")
     if env:
@@ -93,10 +89,23 @@ def egm96_grid_path() -> Path:
     except Exception:  # pyproj without a data dir: fall through to the system folders
         pass
     candidates += [Path("/usr/share/proj") / EGM96_GRID, Path("/usr/local/share/proj") / EGM96_GRID]
+    return list(dict.fromkeys(candidates))
+
+
+def egm96_grid_path() -> Path:
+    """Path of PROJ's EGM96 grid, searched where PROJ and Debian put it.
+
+    Order: ``$GEORAY_EGM96_GRID``, ``$PROJ_DATA`` / ``$PROJ_LIB``, pyproj's data folders,
+    ``/usr/share/proj``, ``/usr/local/share/proj``.
+
+    Raises:
+        GridMissingError: with the folders searched and how to install the grid.
+    """
+    candidates = _geoid_search_paths()
     for path in candidates:
         if path.is_file():
             return path
-    looked = ", ".join(str(p) for p in dict.fromkeys(candidates))
+    looked = ", ".join(str(p) for p in candidates)
     raise GridMissingError(
         f"the EGM96 geoid grid {EGM96_GRID} is not installed (looked in: {looked}). "
         "Install it with 'apt-get install proj-data' (Debian/Ubuntu), or set GEORAY_EGM96_GRID to the file"
@@ -124,7 +133,7 @@ def ellipsoid_to_egm96(lon, lat, h):
     """Heights above the WGS84 ellipsoid → EGM96 orthometric heights (metres): H = h − N."""
     t = _geoid_transformer(str(egm96_grid_path()))
     lon, lat, h = np.broadcast_arrays(*(np.asarray(v, float) for v in (lon, lat, h)))
-    _, _, out = t.transform(np.radians(lon), np.radians(lat), h)
+    _, _, out = t.transform(lon, lat, h)
     out = np.asarray(out, float)
     if np.any(np.isinf(out)):
         raise GridMissingError(f"{EGM96_GRID} does not cover some points (PROJ returned inf)")
@@ -137,7 +146,7 @@ def egm96_to_ellipsoid(lon, lat, H):
     lon, lat, H = np.broadcast_arrays(*(np.asarray(v, float) for v in (lon, lat, H)))
     from pyproj.enums import TransformDirection
 
-    _, _, out = t.transform(np.radians(lon), np.radians(lat), H, direction=TransformDirection.INVERSE)
+    _, _, out = t.transform(lon, lat, H, direction=TransformDirection.INVERSE)
     return np.asarray(out, float)
 
 

@@ -83,6 +83,8 @@ class Reporter:
             for key, value in outputs.items():
                 if isinstance(value, float):
                     value = f"{value:.4g}"
+                elif isinstance(value, (list, dict)):
+                    value = json.dumps(value, default=_jsonable)
                 sys.stdout.write(f"{key}: {value}\n")
             sys.stdout.flush()
 
@@ -94,7 +96,7 @@ class Reporter:
             self._close_bar()
             sys.stderr.write(f"error ({kind}): {message}\n")
 
-    def stage(self, start: float, end: float) -> "StageReporter":
+    def stage(self, start: float, end: float) -> StageReporter:
         """A reporter whose fractions 0..1 map onto ``start..end`` of this one."""
         return StageReporter(self, start, end)
 
@@ -102,7 +104,7 @@ class Reporter:
 class StageReporter:
     """Maps a sub-task's progress into a slice of its parent's range."""
 
-    def __init__(self, parent: Reporter | "StageReporter", start: float, end: float):
+    def __init__(self, parent: Reporter | StageReporter, start: float, end: float):
         self.parent = parent
         self.start = start
         self.end = end
@@ -113,7 +115,7 @@ class StageReporter:
     def log(self, message: str, level: str = "info") -> None:
         self.parent.log(message, level)
 
-    def stage(self, start: float, end: float) -> "StageReporter":
+    def stage(self, start: float, end: float) -> StageReporter:
         return StageReporter(self, start, end)
 
 

@@ -87,7 +87,7 @@ class ImageBias:
     def is_zero(self) -> bool:
         return self.a_col_px == 0 and self.a_row_px == 0 and not np.any(np.asarray(self.A))
 
-    def compose(self, other: "ImageBias") -> "ImageBias":
+    def compose(self, other: ImageBias) -> ImageBias:
         """The bias ``other`` applied after ``self`` (as one affine map about self's centre)."""
         A1 = np.asarray(self.A, float)
         A2 = np.asarray(other.A, float)
@@ -105,7 +105,7 @@ class ImageBias:
                 "A": [list(r) for r in self.A], "centre": list(self.centre)}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ImageBias":
+    def from_dict(cls, d: dict) -> ImageBias:
         return cls(float(d["a_col_px"]), float(d["a_row_px"]),
                    tuple(tuple(float(v) for v in r) for r in d["A"]), tuple(float(v) for v in d["centre"]))
 
@@ -524,15 +524,15 @@ class RPCModel:
         return np.vstack([ring, ring[:1]])
 
     # ------------------------------------------------------------------ new models
-    def with_bias(self, bias: ImageBias, compose: bool = True) -> "RPCModel":
+    def with_bias(self, bias: ImageBias, compose: bool = True) -> RPCModel:
         """This model with an image-space bias (seed Eq. obsmodel) applied after it."""
         new = bias if (not compose or self.bias.is_zero()) else self.bias.compose(bias)
         return self._replace(bias=new)
 
-    def without_bias(self) -> "RPCModel":
+    def without_bias(self) -> RPCModel:
         return self._replace(bias=ImageBias())
 
-    def crop(self, col0: float, row0: float) -> "RPCModel":
+    def crop(self, col0: float, row0: float) -> RPCModel:
         """The model of the crop whose top-left pixel corner is (col0, row0) of this image.
 
         Exact: only the image offsets (and the bias centre) move.
@@ -541,7 +541,7 @@ class RPCModel:
         bias = dataclasses.replace(b, centre=(b.centre[0] - col0, b.centre[1] - row0))
         return self._replace(col_off=self.col_off - col0, row_off=self.row_off - row0, bias=bias)
 
-    def scaled(self, factor: float) -> "RPCModel":
+    def scaled(self, factor: float) -> RPCModel:
         """The model of this image resampled by ``factor`` (0.5 = half the pixels per side)."""
         inverse = None  # its normalisation would change too; Newton does not need it
         c_off = (self.col_off + PIXEL_CENTRE) * factor - PIXEL_CENTRE
@@ -552,14 +552,14 @@ class RPCModel:
         return self._replace(col_off=c_off, row_off=r_off, col_scale=self.col_scale * factor,
                              row_scale=self.row_scale * factor, inverse=inverse, bias=bias)
 
-    def shifted_height(self, delta_m: float) -> "RPCModel":
+    def shifted_height(self, delta_m: float) -> RPCModel:
         """The model with its height origin moved by ``delta_m``: h' = h + δ sees what h did.
 
         This is the vertical-origin shift of the seed's equivariance tests (Sec. III-D).
         """
         return self._replace(h_off=self.h_off + delta_m)
 
-    def _replace(self, **changes) -> "RPCModel":
+    def _replace(self, **changes) -> RPCModel:
         return dataclasses.replace(self, _cache={}, **changes)
 
     # ------------------------------------------------------------------ (de)serialisation
@@ -604,14 +604,14 @@ class RPCModel:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RPCModel":
+    def from_dict(cls, d: dict) -> RPCModel:
         d = dict(d)
         d["bias"] = ImageBias.from_dict(d["bias"]) if d.get("bias") else ImageBias()
         d.pop("_cache", None)
         return cls(**d)
 
     @classmethod
-    def from_gdal_dict(cls, md: dict, source: str = "RPC metadata") -> "RPCModel":
+    def from_gdal_dict(cls, md: dict, source: str = "RPC metadata") -> RPCModel:
         """Build from GDAL RPC metadata-domain strings (``LINE_OFF``, ``LINE_NUM_COEFF``, ...)."""
         md = {k.upper(): v for k, v in md.items()}
 
