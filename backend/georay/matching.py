@@ -1,0 +1,291 @@
+"""Classical photo-consistency along RPC rays: the coarse height sweep and the pointing correction.
+
+Both run before the network, from the images and RPCs alone (SatGauge's leakage rule):
+
+- :func:`sweep_bracket` — a plane sweep over the RPC height range at a coarse image scale, then
+  again inside the found range at a finer scale, gives the tile's height bracket. The RPC
+  height offset of a full-scene product can be hundreds of metres from a crop's terrain.
+- :func:`relative_pointing` — tie points between the reference and a source view, matched in
+  the reference geometry after resampling the source at the sweep height, give the epipolar
+  residual of each tie; a constant + linear image bias across the epipolar direction is
+  fitted robustly (as S2P's pointing correction does). The along-epipolar part is a height
+  change — the datum gauge — and is left to ground control.
+
+Everything is numpy (scipy for sampling and box filters). Image coordinates are GDAL's
+(pixel centre at +0.5); ``image[i, j]`` is the pixel whose centre is (j + 0.5, i + 0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from georay.errors import BadInput
+from georay.rpc import ImageBias, RPCModel, disparity_rate
+
+
+def sample(image: np.ndarray, col, row) -> np.ndarray:
+    """Bilinear samples of ``image`` at GDAL pixel coordinates; NaN outside the image."""
+    from scipy.ndimage import map_coordinates
+
+    col = np.asarray(col, dtype=np.float64)
+    row = np.asarray(row, dtype=np.float64)
+    out = map_coordinates(image.astype(np.float32, copy=False), [row.reshape(-1) - 0.5, col.reshape(-1) - 0.5],
+                          order=1, mode="constant", cval=np.nan, prefilter=False)
+    h, w = image.shape
+    inside = (col >= 0.5) & (col <= w - 0.5) & (row >= 0.5) & (row <= h - 0.5)
+    out = out.reshape(col.shape)
+    out[~inside] = np.nan
+    return out
+
+
+def downsample(image: np.ndarray, factor: int) -> np.ndarray:
+    """Block mean by an integer factor (the image is cropped to a multiple of it)."""
+    if factor == 1:
+        return image.astype(np.float32)
+    h, w = (image.shape[0] // factor) * factor, (image.shape[1] // factor) * factor
+    return image[:h, :w].reshape(h // factor, factor, w // factor, factor).mean(axis=(1, 3)).astype(np.float32)
+
+
+def _box(a: np.ndarray, size: int) -> np.ndarray:
+    from scipy.ndimage import uniform_filter
+
+    return uniform_filter(a, size=size, mode="nearest")
+
+
+def ncc_volume(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPCModel,
+               heights: np.ndarray, patch: int = 5) -> np.ndarray:
+    """Normalised cross-correlation of the reference with the source warped at each height.
+
+    Args:
+        ref_img, src_img: [h, w] float images whose RPCs are ``ref`` and ``src``.
+        heights: [K] hypotheses, metres (RPC frame).
+        patch: side of the correlation window, pixels.
+
+    Returns:
+        [K, h, w] NCC in [-1, 1]; NaN where the source does not cover the ray.
+    """
+    h, w = ref_img.shape
+    cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    r = ref_img.astype(np.float64)
+    mr = _box(r, patch)
+    vr = np.maximum(_box(r * r, patch) - mr * mr, 0.0)
+    out = np.full((len(heights), h, w), np.nan, dtype=np.float32)
+    for k, hk in enumerate(heights):
+        lon, lat = ref.localize(cols, rows, np.full(cols.shape, hk))
+        qc, qr = src.project(lon, lat, np.full(cols.shape, hk))
+        s = sample(src_img, qc, qr).astype(np.float64)
+        valid = np.isfinite(s)
+        s = np.where(valid, s, 0.0)
+        ms = _box(s, patch)
+        vs = np.maximum(_box(s * s, patch) - ms * ms, 0.0)
+        cov = _box(r * s, patch) - mr * ms
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ncc = cov / np.sqrt(vr * vs + 1e-12)
+        cover = _box(valid.astype(np.float64), patch) > 0.999
+        out[k] = np.where(cover & (vr > 1e-6) & (vs > 1e-6), ncc, np.nan)
+    return out
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Outcome of the coarse sweep: bracket (metres, RPC frame) and its evidence."""
+
+    lo_m: float
+    hi_m: float
+    median_m: float
+    confident_fraction: float
+    step_m: float
+    height_map: np.ndarray  # [h, w] best height per coarse pixel (NaN where not confident)
+    factor: int  # reference pixels per coarse pixel
+
+    def height_at(self, col, row) -> np.ndarray:
+        """Sweep height at reference pixel coordinates (nearest coarse pixel; median where unknown)."""
+        i = np.clip((np.asarray(row) // self.factor).astype(int), 0, self.height_map.shape[0] - 1)
+        j = np.clip((np.asarray(col) // self.factor).astype(int), 0, self.height_map.shape[1] - 1)
+        h = self.height_map[i, j]
+        return np.where(np.isfinite(h), h, self.median_m)
+
+
+def _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, parallax_step_px, patch, max_k=512):
+    ref_s = downsample(ref_img, factor)
+    ref_m = ref.scaled(1.0 / factor)
+    src_s = [downsample(im, factor) for im in src_imgs]
+    src_m = [m.scaled(1.0 / factor) for m in srcs]
+    h, w = ref_s.shape
+    c, r = w / 2.0, h / 2.0
+    rho = max(float(disparity_rate(ref_m, s, c, r, 0.5 * (lo + hi))[0]) for s in src_m)
+    step = parallax_step_px / max(rho, 1e-9)
+    k = int(np.clip(np.ceil((hi - lo) / step) + 1, 8, max_k))
+    heights = np.linspace(lo, hi, k)
+    score = np.zeros((k, h, w), dtype=np.float32)
+    count = np.zeros((k, h, w), dtype=np.float32)
+    for im, m in zip(src_s, src_m):
+        v = ncc_volume(ref_s, ref_m, im, m, heights, patch=patch)
+        ok = np.isfinite(v)
+        score += np.where(ok, v, 0.0)
+        count += ok
+    with np.errstate(invalid="ignore"):
+        mean = np.where(count > 0, score / np.maximum(count, 1), -np.inf)
+    best = np.argmax(mean, axis=0)
+    peak = np.take_along_axis(mean, best[None], 0)[0]
+    # a confident pixel: a clear peak, not at the edge of the sweep
+    confident = (peak > 0.6) & (best > 0) & (best < k - 1)
+    return heights, best, confident, heights[1] - heights[0]
+
+
+def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray], srcs: list[RPCModel],
+                  coarse_px: int = 128, margin_m: float | None = None, patch: int = 7) -> SweepResult:
+    """Height bracket of a tile from its images and RPCs alone.
+
+    Stage 1 sweeps the whole RPC height range (h_off ± h_scale of the reference) with the images
+    reduced to about ``coarse_px`` pixels across; stage 2 sweeps that result at twice the
+    resolution. The bracket is the 2–98 % range of confident heights plus a margin.
+
+    Equivariance: every hypothesis is anchored to the RPC height offset, so shifting every RPC's
+    height offset by δ shifts the bracket by exactly δ.
+    """
+    size = max(ref_img.shape)
+    factor1 = max(1, int(round(size / coarse_px)))
+    lo, hi = ref.h_off - ref.h_scale, ref.h_off + ref.h_scale
+    result = None
+    for factor in (factor1, max(1, factor1 // 2)):
+        heights, best, confident, step = _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, 0.5, patch)
+        if confident.mean() < 0.15:  # random texture reaches a few per cent by chance
+            raise BadInput(
+                "the views do not match anywhere (no photo-consistent height found in the RPC height range): "
+                "check that the images overlap and show the same area, and that each carries its own RPC"
+            )
+        hs = heights[best[confident]]
+        p2, p50, p98 = np.percentile(hs, [2, 50, 98])
+        margin = margin_m if margin_m is not None else max(4 * step, 0.1 * (p98 - p2), 5.0)
+        lo, hi = p2 - margin, p98 + margin
+        hmap = np.where(confident, heights[best], np.nan)
+        result = SweepResult(float(lo), float(hi), float(p50), float(confident.mean()), float(step), hmap, factor)
+    return result
+
+
+@dataclass(frozen=True)
+class PointingResult:
+    """Relative pointing correction of one source view."""
+
+    bias: ImageBias
+    n_ties: int
+    n_inliers: int
+    rms_before_px: float
+    rms_after_px: float
+
+
+def _tie_candidates(img: np.ndarray, n: int, border: int) -> tuple[np.ndarray, np.ndarray]:
+    """Up to n² well-textured reference points on a regular grid (GDAL coordinates)."""
+    h, w = img.shape
+    if h <= 2 * border + 2 or w <= 2 * border + 2:
+        raise BadInput(f"the reference window ({w} x {h} px) is too small for tie points")
+    gx = np.linspace(border, w - border - 1, n).astype(int)
+    gy = np.linspace(border, h - border - 1, n).astype(int)
+    X, Y = np.meshgrid(gx, gy)
+    var = _box(img.astype(np.float64) ** 2, 9) - _box(img.astype(np.float64), 9) ** 2
+    v = var[Y, X]
+    keep = v > np.percentile(v, 30)
+    return X[keep] + 0.5, Y[keep] + 0.5
+
+
+def relative_pointing(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPCModel,
+                      sweep: SweepResult, grid: int = 20, patch: int = 15, search_px: int = 6) -> PointingResult:
+    """Image-space bias of ``src`` relative to ``ref`` (constant + linear, across the epipolar lines).
+
+    Args:
+        ref_img, src_img: full images (or crops matching their RPCs), float.
+        sweep: the coarse sweep of the tile; each tie is matched at its own sweep height.
+        grid: tie points per side before texture selection.
+        patch: correlation window side, px; search_px: search radius in the reference geometry.
+
+    Returns:
+        :class:`PointingResult` whose ``bias`` turns ``src`` into ``src.with_bias(bias)``, the
+        model whose epipolar curves pass through the matched points.
+    """
+    half = patch // 2
+    pc, pr = _tie_candidates(ref_img, grid, half + search_px + 2)
+    offs = np.arange(-half, half + 1)
+    search = np.arange(-search_px, search_px + 1)
+    matched_c, matched_r, ref_c, ref_r, scores = [], [], [], [], []
+    tie_heights = sweep.height_at(pc, pr)
+    used_h = []
+    for c0, r0, height_m in zip(pc, pr, tie_heights):
+        oc, orr = np.meshgrid(offs, offs)
+        rpatch = sample(ref_img, c0 + oc, r0 + orr)
+        # source resampled onto the reference geometry around the tie, at the sweep height
+        sc, sr = np.meshgrid(np.arange(-half - search_px, half + search_px + 1),
+                             np.arange(-half - search_px, half + search_px + 1))
+        lon, lat = ref.localize(c0 + sc, r0 + sr, np.full(sc.shape, height_m))
+        qc, qr = src.project(lon, lat, np.full(sc.shape, height_m))
+        warped = sample(src_img, qc, qr)
+        if not np.isfinite(warped).all() or not np.isfinite(rpatch).all():
+            continue
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        win = sliding_window_view(warped, (patch, patch))  # [2s+1, 2s+1, p, p]
+        a = rpatch - rpatch.mean()
+        b = win - win.mean(axis=(-1, -2), keepdims=True)
+        ncc = (b * a).sum(axis=(-1, -2)) / np.sqrt((b * b).sum(axis=(-1, -2)) * (a * a).sum() + 1e-12)
+        i, j = np.unravel_index(np.argmax(ncc), ncc.shape)
+        if ncc[i, j] < 0.7 or i in (0, ncc.shape[0] - 1) or j in (0, ncc.shape[1] - 1):
+            continue
+        di = _parabola(ncc[i - 1, j], ncc[i, j], ncc[i + 1, j])
+        dj = _parabola(ncc[i, j - 1], ncc[i, j], ncc[i, j + 1])
+        dr, dc = search[i] + di, search[j] + dj
+        lon, lat = ref.localize(c0 + dc, r0 + dr, height_m)
+        mc, mr = src.project(lon, lat, height_m)
+        matched_c.append(float(mc))
+        matched_r.append(float(mr))
+        ref_c.append(c0)
+        ref_r.append(r0)
+        used_h.append(height_m)
+        scores.append(float(ncc[i, j]))
+    n = len(matched_c)
+    if n < 6:
+        raise BadInput(
+            f"only {n} tie points matched between the views: the images may not overlap, may be too different "
+            "(season, clouds), or the RPCs may be off by more than the search range"
+        )
+    ref_c, ref_r = np.array(ref_c), np.array(ref_r)
+    q = np.stack([matched_c, matched_r], axis=1)
+    # epipolar residual: closest point of the source epipolar curve to each match (Gauss-Newton in h)
+    h = np.array(used_h)
+    for _ in range(5):
+        lon, lat = ref.localize(ref_c, ref_r, h)
+        pred = np.stack(src.project(lon, lat, h), axis=1)
+        _, dq = disparity_rate(ref, src, ref_c, ref_r, h)
+        h = h + np.sum((q - pred) * dq, axis=1) / np.sum(dq * dq, axis=1)
+    lon, lat = ref.localize(ref_c, ref_r, h)
+    pred = np.stack(src.project(lon, lat, h), axis=1)
+    res = q - pred
+    _, dq = disparity_rate(ref, src, ref_c, ref_r, h)
+    e = dq / np.linalg.norm(dq, axis=1, keepdims=True)
+    normal = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    nbar = normal.mean(axis=0)
+    nbar /= np.linalg.norm(nbar)
+    d = res @ nbar  # signed distance across the epipolar curves, px
+    centre = q.mean(axis=0)
+    X = np.stack([np.ones(n), (q[:, 0] - centre[0]) / 1000.0, (q[:, 1] - centre[1]) / 1000.0], axis=1)
+    inl = np.ones(n, dtype=bool)
+    coef = np.zeros(3)
+    for _ in range(5):  # robust: refit on points within 3 MAD of the fit
+        coef, *_ = np.linalg.lstsq(X[inl], d[inl], rcond=None)
+        r = d - X @ coef
+        mad = 1.4826 * np.median(np.abs(r[inl] - np.median(r[inl]))) + 1e-3
+        inl = np.abs(r) < 3 * mad
+        if inl.sum() < 6:
+            inl = np.abs(r) <= np.sort(np.abs(r))[5]
+    a = nbar * coef[0]
+    A = np.outer(nbar, coef[1:] / 1000.0)
+    bias = ImageBias(float(a[0]), float(a[1]), tuple(map(tuple, A.tolist())), (float(centre[0]), float(centre[1])))
+    after = d - X @ coef
+    return PointingResult(bias, n, int(inl.sum()), float(np.sqrt(np.mean(d[inl] ** 2))),
+                          float(np.sqrt(np.mean(after[inl] ** 2))))
+
+
+def _parabola(a: float, b: float, c: float) -> float:
+    den = a - 2 * b + c
+    return 0.0 if abs(den) < 1e-12 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))

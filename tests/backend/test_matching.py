@@ -1,0 +1,91 @@
+"""Height bracket sweep, relative pointing correction and rasterisation on the real pair."""
+
+import numpy as np
+import pytest
+import rasterio
+
+from georay.errors import BadInput
+from georay.matching import relative_pointing, sweep_bracket
+from georay.rasterize import Grid, grid_for_bounds, rasterize_reference_heights, splat_points
+from georay.rpc import ImageBias, load_rpc
+
+from .conftest import PAIR
+
+
+@pytest.fixture(scope="module")
+def pair():
+    images = [rasterio.open(PAIR / f).read(1).astype(np.float32) for f in ("img_01.tif", "img_02.tif")]
+    models = [load_rpc(PAIR / f) for f in ("img_01.tif", "img_02.tif")]
+    return images, models
+
+
+@pytest.fixture(scope="module")
+def sweep(pair):
+    (ref_img, src_img), (ref, src) = pair
+    return sweep_bracket(ref_img, ref, [src_img], [src])
+
+
+def test_sweep_finds_the_terrain_far_from_the_rpc_offset(pair, sweep):
+    ref = pair[1][0]
+    assert abs(ref.h_off - 1295.0) < 1e-9  # the RPC offset is ~1000 m below the terrain
+    # terrain of the crop is about 2270-2375 m above the ellipsoid (data README)
+    assert 2200 < sweep.lo_m < 2280 and 2360 < sweep.hi_m < 2450
+    assert sweep.confident_fraction > 0.5
+
+
+def test_sweep_is_equivariant_to_a_vertical_origin_shift(pair, sweep):
+    (ref_img, src_img), (ref, src) = pair
+    shifted = sweep_bracket(ref_img, ref.shifted_height(6.5), [src_img], [src.shifted_height(6.5)])
+    assert shifted.lo_m - sweep.lo_m == pytest.approx(6.5, abs=1e-6)
+    assert shifted.hi_m - sweep.hi_m == pytest.approx(6.5, abs=1e-6)
+
+
+def test_sweep_refuses_views_that_do_not_match(pair):
+    (ref_img, _), (ref, src) = pair
+    noise = np.random.default_rng(0).normal(size=ref_img.shape).astype(np.float32)
+    with pytest.raises(BadInput, match="do not match"):
+        sweep_bracket(ref_img, ref, [noise], [src])
+
+
+def test_relative_pointing_recovers_an_injected_bias_across_epipolar_lines(pair, sweep):
+    (ref_img, src_img), (ref, src) = pair
+    base = relative_pointing(ref_img, ref, src_img, src, sweep)
+    assert base.n_inliers > 100 and base.rms_after_px < 0.3
+    injected = ImageBias(1.0, -2.0)
+    moved = relative_pointing(ref_img, ref, src_img, src.with_bias(injected), sweep)
+    delta = np.array([moved.bias.a_col_px - base.bias.a_col_px, moved.bias.a_row_px - base.bias.a_row_px])
+    # only the part across the epipolar lines is observable; the part along them is a height (the gauge)
+    normal = delta / np.linalg.norm(delta)
+    expected = -np.dot(normal, [1.0, -2.0])
+    assert np.dot(delta, normal) == pytest.approx(expected, abs=0.1)
+    corrected = src.with_bias(injected).with_bias(moved.bias)
+    again = relative_pointing(ref_img, ref, src_img, corrected, sweep)
+    assert abs(again.bias.a_col_px) < 0.1 and abs(again.bias.a_row_px) < 0.1
+
+
+def test_splat_keeps_the_highest_point_per_cell():
+    grid = Grid(32740, 0.0, 10.0, 1.0, 10, 10)
+    x = np.array([0.2, 0.7, 5.5, 20.0])
+    y = np.array([9.5, 9.6, 4.5, 4.5])
+    dsm, sig = splat_points(grid, x, y, np.array([1.0, 3.0, 2.0, 9.0]), np.array([0.1, 0.3, 0.2, 0.9]))
+    assert dsm[0, 0] == 3.0 and sig[0, 0] == pytest.approx(0.3)
+    assert dsm[5, 5] == 2.0
+    assert np.isfinite(dsm).sum() == 2  # the point outside the grid is dropped
+
+
+def test_rasterize_a_flat_surface_fills_the_grid(pair):
+    ref = pair[1][0]
+    h = np.full((64, 64), 2300.0)
+    from georay.geo import lonlat_to_utm
+
+    lon, lat = ref.localize(np.array([200.0, 264.0]), np.array([300.0, 364.0]), np.full(2, 2300.0))
+    x, y = lonlat_to_utm(lon, lat, 32740)
+    grid = grid_for_bounds(32740, min(x) + 4, min(y) + 4, max(x) - 4, max(y) - 4, 0.5)
+    dsm, sig = rasterize_reference_heights(ref, grid, 200, 300, h, np.full_like(h, 0.5))
+    assert np.isfinite(dsm).mean() > 0.99
+    np.testing.assert_allclose(dsm[np.isfinite(dsm)], 2300.0)
+
+
+def test_bad_resolution():
+    with pytest.raises(BadInput, match="--resolution"):
+        grid_for_bounds(32740, 0, 0, 10, 10, 0.0)
