@@ -1,0 +1,137 @@
+"""``georay score``: SatGauge metrics of a DSM (and σ) against a reference raster or LAS/LAZ.
+
+One DSM (``--dsm``, ``--reference``) or many tiles (``--tiles list.csv`` or a folder). Writes a
+JSON with every number and the inputs and datums used (``--out-json``), optionally a
+self-contained HTML report (``--out-html``) and the error raster DSM − reference
+(``--out-error``; with ``--tiles`` a folder receiving ``<method>_<tile>_error.tif``).
+Definitions: :mod:`georay.score`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+NAME = "score"
+HELP = "score a DSM (and its σ) against a reference DSM or lidar point cloud (SatGauge metrics)"
+
+
+def add_arguments(parser) -> None:
+    """Declare the command's options."""
+    from georay.score import DEFAULT_MAX_SHIFT_M
+
+    parser.add_argument("--dsm", help="DSM GeoTIFF to score (heights in metres)")
+    parser.add_argument("--sigma", help="σ raster (1-sigma height uncertainty, metres) on the DSM's grid")
+    parser.add_argument("--reference", help="reference: a raster DSM in any CRS, or a .las/.laz point cloud")
+    parser.add_argument("--reference-crs", help="CRS of the reference when its file has none (e.g. EPSG:32640)")
+    parser.add_argument("--reference-datum", choices=("ellipsoid", "egm96"),
+                        help="vertical datum of the reference (default: its VERTICAL_DATUM tag or compound CRS, else ellipsoid)")
+    parser.add_argument("--dsm-datum", choices=("ellipsoid", "egm96"),
+                        help="vertical datum of the DSM (default: its VERTICAL_DATUM tag, else ellipsoid)")
+    parser.add_argument("--k", type=int, default=0, help="control budget: control points applied to the DSM (label)")
+    parser.add_argument("--max-shift-m", type=float, default=DEFAULT_MAX_SHIFT_M,
+                        help=f"half-size of the alignment's x/y search window in metres (default {DEFAULT_MAX_SHIFT_M:g}; 0: z only)")
+    parser.add_argument("--tiles", help="CSV with columns dsm,sigma,reference[,method,tile], or a folder of <tile>_dsm.tif")
+    parser.add_argument("--out-json", required=True, help="JSON file with every metric and the inputs used")
+    parser.add_argument("--out-html", help="self-contained HTML report")
+    parser.add_argument("--out-error", help="error raster GeoTIFF (DSM − reference); a folder with --tiles")
+
+
+def _check_outputs(args) -> None:
+    from georay.errors import BadInput
+
+    for option, value in (("--out-json", args.out_json), ("--out-html", args.out_html)):
+        if value and not Path(value).resolve().parent.is_dir():
+            raise BadInput(f"{option} {value}: folder {Path(value).parent} does not exist")
+    if args.out_error:
+        target = Path(args.out_error)
+        if args.tiles and not target.is_dir():
+            raise BadInput(f"--out-error {target}: with --tiles it must be an existing folder")
+        if not args.tiles and not target.resolve().parent.is_dir():
+            raise BadInput(f"--out-error {target}: folder {target.parent} does not exist")
+
+
+def _write_error(path, error, grid, tags) -> None:
+    import numpy as np
+
+    from georay.io import NODATA, write_geotiff
+
+    write_geotiff(path, error.astype(np.float32), grid.crs, grid.transform, nodata=NODATA, tags=tags,
+                  band_descriptions=["DSM - reference"], units="metre")
+
+
+def run(args, reporter) -> dict:
+    """Score one DSM or many tiles; returns the outputs for the result event."""
+    from georay.errors import BadInput
+
+    single = args.dsm or args.reference or args.sigma
+    if args.tiles and single:
+        raise BadInput("give either --tiles or --dsm/--reference (with optional --sigma), not both")
+    if not args.tiles and not (args.dsm and args.reference):
+        raise BadInput("--dsm and --reference are required (or --tiles for many tiles)")
+    if args.k < 0:
+        raise BadInput(f"--k must be a number of control points ≥ 0, not {args.k}")
+    _check_outputs(args)
+    return _run_tiles(args, reporter) if args.tiles else _run_single(args, reporter)
+
+
+def _run_single(args, reporter) -> dict:
+    from georay import report
+    from georay.score import headline, score_files
+
+    reporter.progress(0.0, "reading")
+    result, inputs, grid = score_files(
+        args.dsm, args.reference, args.sigma, args.reference_crs, args.reference_datum, args.dsm_datum,
+        k=args.k, max_shift_m=args.max_shift_m, log=lambda m: reporter.log(m, "warning"),
+    )
+    reporter.progress(0.6, "report")
+    page = report.single_report(result.metrics, inputs, result.error, result.error_reg) if args.out_html else None
+    al = result.metrics.get("alignment")
+    if al and not al["accepted"]:
+        reporter.log(f"alignment rejected: {al['reason']}", "warning")
+    outputs = {"json": str(args.out_json), **headline(result.metrics), "k": args.k}
+    if args.out_error:
+        _write_error(args.out_error, result.error, grid, {"GEORAY_ERROR": "DSM - reference, metres", "CONTROL_BUDGET_K": args.k})
+        outputs["error"] = str(args.out_error)
+    if page is not None:
+        report.write_text(args.out_html, page)
+        outputs["html"] = str(args.out_html)
+    report.write_json(args.out_json, {"k": args.k, "metrics": result.metrics, "inputs": inputs, "headline": headline(result.metrics)})
+    reporter.progress(1.0, "done")
+    return outputs
+
+
+def _run_tiles(args, reporter) -> dict:
+    from georay import report
+    from georay.score import headline, read_tiles, score_files, summarize_tiles
+
+    tiles = read_tiles(args.tiles)
+    rows, details, errors = [], [], []
+    for i, t in enumerate(tiles):
+        reporter.progress(0.9 * i / len(tiles), f"tile {t['tile']}")
+        result, inputs, grid = score_files(
+            t["dsm"], t["reference"], t["sigma"], args.reference_crs, args.reference_datum, args.dsm_datum,
+            k=args.k, max_shift_m=args.max_shift_m, log=lambda m: reporter.log(m, "warning"),
+        )
+        rows.append({"method": t["method"], "tile": t["tile"], "k": args.k, **headline(result.metrics)})
+        details.append({"method": t["method"], "tile": t["tile"], "metrics": result.metrics, "inputs": inputs})
+        if args.out_error:
+            name = f"{t['method']}_{t['tile']}_error.tif".replace("/", "_")
+            errors.append((Path(args.out_error) / name, result.error, grid))
+    summary = summarize_tiles(rows)
+    reporter.progress(0.9, "report")
+    inputs = {"tiles": str(args.tiles), "reference_crs": args.reference_crs, "reference_datum": args.reference_datum,
+              "dsm_datum": args.dsm_datum, "max_shift_m": args.max_shift_m, "k": args.k,
+              "per_tile": [{"method": d["method"], "tile": d["tile"], **d["inputs"]} for d in details]}
+    page = report.tiles_report(rows, summary, inputs, args.k) if args.out_html else None
+    outputs = {"json": str(args.out_json), "n_tiles": len(rows), "k": args.k,
+               "methods": {m: {key: v["mean"] for key, v in s["means"].items()} for m, s in summary["methods"].items()}}
+    for path, error, grid in errors:
+        _write_error(path, error, grid, {"GEORAY_ERROR": "DSM - reference, metres", "CONTROL_BUDGET_K": args.k})
+    if errors:
+        outputs["error"] = str(args.out_error)
+    if page is not None:
+        report.write_text(args.out_html, page)
+        outputs["html"] = str(args.out_html)
+    report.write_json(args.out_json, {"k": args.k, "rows": rows, "summary": summary, "tiles": details, "inputs": inputs})
+    reporter.progress(1.0, "done")
+    return outputs
