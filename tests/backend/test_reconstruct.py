@@ -1,0 +1,115 @@
+"""``georay reconstruct`` end to end on the real pair (classical estimator) and its bad inputs."""
+
+import json
+
+import numpy as np
+import pytest
+import rasterio
+from rasterio.transform import from_origin
+
+from georay.cli import main
+
+from .conftest import PAIR
+
+IMAGES = [str(PAIR / "img_01.tif"), str(PAIR / "img_02.tif")]
+AOI = "55.6497,-21.2310,55.6507,-21.2301"  # about 100 x 100 m in the middle of the pair
+
+
+def _run(args, capsys):
+    code = main(args + ["--progress", "json"])
+    events = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
+    return code, events
+
+
+@pytest.fixture(scope="module")
+def sweep_result(tmp_path_factory):
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("rec")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["reconstruct", "--images", *IMAGES, "--aoi", AOI, "--estimator", "sweep",
+                     "--out-dsm", str(out / "dsm.tif"), "--out-sigma", str(out / "sigma.tif"), "--progress", "json"])
+    events = [json.loads(line) for line in buf.getvalue().splitlines()]
+    return code, events, out
+
+
+def test_reconstruct_writes_a_georeferenced_dsm_and_sigma(sweep_result):
+    code, events, out = sweep_result
+    assert code == 0, events[-1]
+    res = events[-1]["outputs"]
+    assert res["epsg"] == 32740
+    assert 2200 < res["bracket_m"][0] < res["bracket_m"][1] < 2450
+    with rasterio.open(out / "dsm.tif") as dsm, rasterio.open(out / "sigma.tif") as sig:
+        assert dsm.crs.to_epsg() == 32740 and dsm.nodata == -9999
+        assert dsm.transform == sig.transform and dsm.shape == sig.shape
+        tags = dsm.tags()
+        assert tags["VERTICAL_DATUM"] == "ellipsoid" and tags["GEORAY_CONTROL_K"] == "0"
+        assert "img_02.tif" in tags["GEORAY_VIEWS"]
+        h = dsm.read(1, masked=True)
+        s = sig.read(1, masked=True)
+        assert h.count() > 0.8 * h.size
+        assert 2250 < np.ma.median(h) < 2400
+        assert float(s.min()) > 0
+        # the S2P DSM of the pair (another pipeline, not truth) agrees to a few metres
+        with rasterio.open(PAIR / "s2p_dsm.tif") as ref:
+            from rasterio.warp import Resampling, reproject
+
+            peer = np.full(h.shape, np.nan, np.float32)
+            reproject(ref.read(1), peer, src_transform=ref.transform, src_crs=ref.crs,
+                      dst_transform=dsm.transform, dst_crs=dsm.crs, resampling=Resampling.nearest)
+        both = ~h.mask & np.isfinite(peer)
+        assert both.sum() > 1000
+        assert np.median(np.abs(h.data[both] - peer[both])) < 3.0
+
+
+def test_progress_is_monotone_and_ends_with_result(sweep_result):
+    _, events, _ = sweep_result
+    fr = [e["fraction"] for e in events if e["event"] == "progress"]
+    assert fr == sorted(fr) and fr[-1] == 1.0
+    assert any("pointing" in e.get("message", "") for e in events if e["event"] == "log")
+
+
+def test_one_view_is_refused(tmp_path, capsys):
+    code, events = _run(["reconstruct", "--images", IMAGES[0], "--estimator", "sweep",
+                         "--out-dsm", str(tmp_path / "d.tif"), "--out-sigma", str(tmp_path / "s.tif")], capsys)
+    assert code == 2 and "at least two views" in events[-1]["message"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_aoi_outside_the_footprint_is_refused(tmp_path, capsys):
+    code, events = _run(["reconstruct", "--images", *IMAGES, "--aoi", "10,10,10.01,10.01", "--estimator", "sweep",
+                         "--out-dsm", str(tmp_path / "d.tif"), "--out-sigma", str(tmp_path / "s.tif")], capsys)
+    assert code == 2 and "outside" in events[-1]["message"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_views_that_do_not_overlap_are_refused(tmp_path, capsys):
+    from georay.rpc import load_rpc
+
+    far = load_rpc(PAIR / "img_02.tif")
+    import dataclasses
+
+    far = dataclasses.replace(far, lon_off=far.lon_off + 0.5, _cache={})
+    image = tmp_path / "far.tif"
+    with rasterio.open(PAIR / "img_02.tif") as src:
+        data = src.read()
+        with rasterio.open(image, "w", driver="GTiff", width=src.width, height=src.height, count=1,
+                           dtype=data.dtype, transform=from_origin(0, 0, 1, 1)) as dst:
+            dst.write(data)
+            dst.update_tags(ns="RPC", **far.to_gdal_dict())
+    code, events = _run(["reconstruct", "--images", IMAGES[0], str(image), "--estimator", "sweep",
+                         "--out-dsm", str(tmp_path / "d.tif"), "--out-sigma", str(tmp_path / "s.tif")], capsys)
+    assert code == 2 and ("do not overlap" in events[-1]["message"] or "do not match" in events[-1]["message"])
+    assert not (tmp_path / "d.tif").exists() and not (tmp_path / "s.tif").exists()
+
+
+def test_image_without_rpc_is_refused(tmp_path, capsys):
+    plain = tmp_path / "plain.tif"
+    with rasterio.open(plain, "w", driver="GTiff", width=8, height=8, count=1, dtype="uint16",
+                       transform=from_origin(0, 8, 1, 1)) as dst:
+        dst.write(np.ones((1, 8, 8), np.uint16))
+    code, events = _run(["reconstruct", "--images", IMAGES[0], str(plain), "--estimator", "sweep",
+                         "--out-dsm", str(tmp_path / "d.tif"), "--out-sigma", str(tmp_path / "s.tif")], capsys)
+    assert code == 2 and "plain.tif" in events[-1]["message"] and "RPC" in events[-1]["message"]
