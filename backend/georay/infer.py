@@ -214,11 +214,10 @@ def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
     h_mid = sweep.median_m
     common = common_footprint(views, h_mid)
     if aoi is not None:
-        from georay.views import _clip
+        from shapely.geometry import box
 
-        box = np.array([[aoi[0], aoi[1]], [aoi[2], aoi[1]], [aoi[2], aoi[3]], [aoi[0], aoi[3]], [aoi[0], aoi[1]]])
-        region = _clip(box, common)
-        if len(region) == 0:
+        region = box(*aoi).intersection(common)
+        if region.is_empty or region.area < 1e-14:
             raise BadInput(f"--aoi {aoi} lies outside the area all views see: choose an area inside their "
                            "common footprint (see 'georay geometry --out-geojson')")
     else:
@@ -289,9 +288,9 @@ def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
 
     # rasterise onto the UTM grid of the area of interest
     reporter.progress(0.9, "rasterising")
-    lon_c, lat_c = np.mean(region[:-1, 0]), np.mean(region[:-1, 1])
-    epsg = utm_epsg(lon_c, lat_c)
-    rx, ry = lonlat_to_utm(region[:, 0], region[:, 1], epsg)
+    epsg = utm_epsg(region.centroid.x, region.centroid.y)
+    ring = np.asarray(region.exterior.coords)
+    rx, ry = lonlat_to_utm(ring[:, 0], ring[:, 1], epsg)
     gsd = _reference_gsd(ref, epsg, (c0 + w / 2, r0 + h / 2), float(np.nanmedian(H)) if np.isfinite(H).any() else h_mid)
     res_m = float(job.resolution_m) if job.resolution_m else round(gsd, 2)
     grid = grid_for_bounds(epsg, rx.min(), ry.min(), rx.max(), ry.max(), res_m)
@@ -312,7 +311,9 @@ def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
     # keep only the requested area (the splat may reach beyond it at the edges)
     gx, gy = grid.centres()
     glon, glat = utm_to_lonlat(gx, gy, epsg)
-    inside = _points_in_ring(glon, glat, region)
+    import shapely
+
+    inside = shapely.contains_xy(region, glon, glat)
     dsm = np.where(inside, dsm, np.nan)
     sig = np.where(inside, sig, np.nan)
     if job.vertical_datum == "egm96":
@@ -353,16 +354,3 @@ def _reference_gsd(ref: View, epsg: int, centre, h: float) -> float:
     lon, lat = ref.rpc.localize(np.array([c, c + 1, c]), np.array([r, r, r + 1]), np.full(3, h))
     x, y = lonlat_to_utm(lon, lat, epsg)
     return float(np.sqrt(abs((x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0]))))
-
-
-def _points_in_ring(x: np.ndarray, y: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """Even-odd point-in-polygon test for [H, W] points against a closed ring."""
-    inside = np.zeros(x.shape, dtype=bool)
-    xs, ys = ring[:, 0], ring[:, 1]
-    for i in range(len(ring) - 1):
-        x1, y1, x2, y2 = xs[i], ys[i], xs[i + 1], ys[i + 1]
-        cond = (y1 > y) != (y2 > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
-        inside ^= cond & (x < xint)
-    return inside

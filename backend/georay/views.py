@@ -78,61 +78,28 @@ class View:
 
 
 def footprint_polygon(view: View, h: float):
-    """The view's ground footprint at height h as a shapely-free ring (lon, lat) array."""
-    return view.rpc.footprint(view.width, view.height, h)
+    """The view's ground footprint at height h as a shapely Polygon in (lon, lat) degrees."""
+    from shapely.geometry import Polygon
+
+    return Polygon(view.rpc.footprint(view.width, view.height, h))
 
 
-def _ring_area(ring: np.ndarray) -> float:
-    x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * abs(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]))
+def common_footprint(views: list[View], h: float):
+    """Ground area (shapely Polygon, lon/lat) seen by every view at height h.
 
-
-def _clip(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
-    """Sutherland–Hodgman intersection of two closed counter-clockwise convex-ish rings."""
-    out = [tuple(p) for p in subject[:-1]]
-    cp = clip[:-1]
-    for i in range(len(cp)):
-        a, b = cp[i], cp[(i + 1) % len(cp)]
-        inp, out = out, []
-        if not inp:
-            break
-
-        def inside(p):
-            return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) >= 0
-
-        def cross(p, q):
-            d1 = np.subtract(q, p)
-            d2 = b - a
-            den = d1[0] * d2[1] - d1[1] * d2[0]
-            t = ((a[0] - p[0]) * d2[1] - (a[1] - p[1]) * d2[0]) / den
-            return (p[0] + t * d1[0], p[1] + t * d1[1])
-
-        s = inp[-1]
-        for e in inp:
-            if inside(e):
-                if not inside(s):
-                    out.append(cross(s, e))
-                out.append(e)
-            elif inside(s):
-                out.append(cross(s, e))
-            s = e
-    if len(out) < 3:
-        return np.zeros((0, 2))
-    arr = np.array(out)
-    return np.vstack([arr, arr[:1]])
-
-
-def common_footprint(views: list[View], h: float) -> np.ndarray:
-    """Ground area (lon, lat ring) seen by every view at height h; raises if they do not overlap."""
-    ring = footprint_polygon(views[0], h)
+    Raises:
+        BadInput: the views do not overlap.
+    """
+    area = footprint_polygon(views[0], h)
     for v in views[1:]:
-        ring = _clip(ring, footprint_polygon(v, h))
-        if len(ring) == 0:
-            break
-    if len(ring) == 0 or _ring_area(ring) < 1e-12:
-        names = ", ".join(Path(v.path).name for v in views)
-        raise BadInput(f"the views do not overlap on the ground ({names}): choose images of the same area")
-    return ring
+        area = area.intersection(footprint_polygon(v, h))
+    if area.is_empty or area.area < 1e-12 or area.geom_type != "Polygon":
+        if not area.is_empty and area.geom_type == "MultiPolygon":
+            area = max(area.geoms, key=lambda g: g.area)
+        else:
+            names = ", ".join(Path(v.path).name for v in views)
+            raise BadInput(f"the views do not overlap on the ground ({names}): choose images of the same area")
+    return area
 
 
 def parse_aoi(aoi: str | None, aoi_file: str | None) -> tuple[float, float, float, float] | None:
@@ -195,11 +162,12 @@ def _flatten(c):
     return out
 
 
-def reference_window_for(ref: View, lonlat_ring: np.ndarray, h_lo: float, h_hi: float, margin_px: int = 0):
-    """Reference pixel window (col0, row0, width, height) covering a ground ring between two heights.
+def reference_window_for(ref: View, area, h_lo: float, h_hi: float, margin_px: int = 0):
+    """Reference pixel window (col0, row0, width, height) covering a ground area between two heights.
 
-    Clipped to the image; raises if the ring lies outside it.
+    Clipped to the image; raises if the area lies outside it.
     """
+    lonlat_ring = np.asarray(area.exterior.coords)
     n = len(lonlat_ring)
     lon = np.concatenate([lonlat_ring[:, 0]] * 2)
     lat = np.concatenate([lonlat_ring[:, 1]] * 2)
