@@ -124,8 +124,8 @@ def histogram_png(error: np.ndarray, error_reg: np.ndarray) -> str:
         lo, hi = lo - 1.0, hi + 1.0
     bins = np.linspace(lo, hi, 81)
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    ax.hist(e, bins=bins, alpha=0.6, label="absolute (H − H*)")
-    ax.hist(r, bins=bins, alpha=0.6, label="registered (H_reg − H*)")
+    for values, label in ((e, "absolute (H − H*)"), (r, "registered (H_reg − H*)")):
+        ax.stairs(np.histogram(values, bins=bins)[0], bins, fill=True, alpha=0.5, label=label)
     ax.set_xlabel("error (m)")
     ax.set_ylabel("pixels")
     ax.legend()

@@ -25,7 +25,7 @@ Metrics (one implementation each, used for single DSMs and for every tile):
   (1) overlap: at the optimum at least :data:`MIN_OVERLAP` of Ω_eval stays paired (and at least
   :data:`MIN_OVERLAP_PX` pixels); (2) interior: the optimum lies at least one pixel inside the
   window on both axes (an optimum on the edge means the true offset may lie outside it);
-  (3) distinct: J at the best lattice shift ≤ :data:`DISTINCT_RATIO` × the median of J over the
+  (3) distinct: J at the best lattice shift < :data:`DISTINCT_RATIO` × the median of J over the
   window's boundary (else x/y is not observable: a flat or noise-dominated tile); (4) no worse:
   the aligned MAE is ≤ Abs. MAE. With maxt = 0 only t_z is fitted and (2), (3) do not apply.
   A rejected alignment earns no credit: then H_reg = H.
@@ -66,8 +66,8 @@ INTERVAL_LEVELS = (0.683, 0.95)
 RELIABILITY_LEVELS = tuple(np.round(np.arange(0.05, 0.951, 0.05), 2).tolist()) + (0.99,)
 SPARSIFICATION_FRACTIONS = np.round(np.arange(0.0, 0.991, 0.01), 2)
 DEFAULT_MAX_SHIFT_M = 10.0
-ALIGN_SAMPLE = 20_000
-SUBPIXEL_SAMPLE = 200_000
+ALIGN_SAMPLE = 10_000
+SUBPIXEL_SAMPLE = 100_000
 MIN_OVERLAP = 0.5
 MIN_OVERLAP_PX = 64
 DISTINCT_RATIO = 0.9
@@ -112,13 +112,13 @@ class Alignment:
             "accepted": self.accepted,
             "reason": self.reason,
             "checks": self.checks,
-            "shift_m": {"east": self.shift_m[0], "north": self.shift_m[1], "up": self.tz_m},
-            "shift_px": {"row": self.shift_px[0], "col": self.shift_px[1]},
-            "objective_m": self.objective_m,
-            "boundary_objective_m": self.boundary_objective_m,
-            "overlap_fraction": self.overlap_fraction,
+            "shift_m": {"east": _num(self.shift_m[0]), "north": _num(self.shift_m[1]), "up": _num(self.tz_m)},
+            "shift_px": {"row": _num(self.shift_px[0]), "col": _num(self.shift_px[1])},
+            "objective_m": _num(self.objective_m),
+            "boundary_objective_m": _num(self.boundary_objective_m),
+            "overlap_fraction": _num(self.overlap_fraction),
             "max_shift_m": self.max_shift_m,
-            "candidate_mae_m": self.mae_m,
+            "candidate_mae_m": _num(self.mae_m),
         }
 
 
@@ -208,9 +208,9 @@ def align(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, flo
         return rows[pick], cols[pick]
 
     srows, scols = sample(ALIGN_SAMPLE)
-    sdsm = dsm[srows, scols]
+    sdsm = dsm[srows, scols].astype(np.float32)
     n_sample_eval = int(np.count_nonzero(np.isfinite(reference[srows, scols])))
-    padded = np.pad(reference, ((m_row, m_row), (m_col, m_col)), constant_values=np.nan)
+    padded = np.pad(reference, ((m_row, m_row), (m_col, m_col)), constant_values=np.nan).astype(np.float32)
 
     def integer_objective(shifts: np.ndarray):
         dr = m_row - shifts[:, 0:1]
@@ -225,7 +225,7 @@ def align(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, flo
     rr, cc = np.meshgrid(lattice(m_row, step), lattice(m_col, step), indexing="ij")
     coarse = np.stack([rr.ravel(), cc.ravel()], axis=1)
     j_coarse = _batched(integer_objective, coarse)
-    best, j_int = coarse[int(np.argmin(j_coarse))], float(np.min(j_coarse))
+    best, j_int = _best(coarse, j_coarse)
     on_edge = (np.abs(coarse[:, 0]) == m_row) | (np.abs(coarse[:, 1]) == m_col)
     ring = j_coarse[on_edge & np.isfinite(j_coarse)]
     boundary = float(np.median(ring)) if searched and ring.size else None
@@ -234,16 +234,30 @@ def align(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, flo
         fine = np.stack([fr.ravel() + best[0], fc.ravel() + best[1]], axis=1)
         fine = fine[(np.abs(fine[:, 0]) <= m_row) & (np.abs(fine[:, 1]) <= m_col)]
         j_fine = _batched(integer_objective, fine)
-        best, j_int = fine[int(np.argmin(j_fine))], float(np.min(j_fine))
+        best, j_int = _best(fine, j_fine)
     shift = best.astype(float)
 
     if searched:  # sub-pixel pattern search on a larger sample, bilinear on the reference
         frows, fcols = sample(SUBPIXEL_SAMPLE)
-        fdsm = dsm[frows, fcols]
+        fdsm = dsm[frows, fcols].astype(np.float32)
         n_fine_eval = int(np.count_nonzero(np.isfinite(reference[frows, fcols])))
+        fpad = np.pad(reference, ((m_row + 1, m_row + 1), (m_col + 1, m_col + 1)), constant_values=np.nan).astype(np.float32)
+        flat = fpad.ravel()
+        base = (frows + m_row + 1) * fpad.shape[1] + (fcols + m_col + 1)
+
+        def shifted_reference(s):
+            # every sample sits on a pixel centre, so one shift has one set of bilinear weights
+            r, c = -float(s[0]), -float(s[1])
+            r0, c0 = math.floor(r), math.floor(c)
+            fr, fc = r - r0, c - c0
+            out = np.zeros(base.shape, np.float32)
+            for dr, dc, w in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
+                if w > 0:
+                    out += np.float32(w) * flat[base + (r0 + dr) * fpad.shape[1] + (c0 + dc)]
+            return out
 
         def subpixel_objective(candidates: np.ndarray):
-            diff = fdsm[None, :] - np.stack([bilinear(reference, frows - s[0], fcols - s[1]) for s in candidates])
+            diff = fdsm[None, :] - np.stack([shifted_reference(s) for s in candidates])
             return _centred_objective(diff, n_fine_eval)[0]
 
         j_here = subpixel_objective(shift[None])[0]
@@ -273,7 +287,7 @@ def align(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, flo
     checks = {
         "overlap": bool(overlap >= MIN_OVERLAP and n_paired >= min(MIN_OVERLAP_PX, max(n_eval, 1))),
         "interior": bool(abs(shift[0]) <= m_row - 1 and abs(shift[1]) <= m_col - 1) if searched else None,
-        "distinct": None if boundary is None else bool(j_int <= DISTINCT_RATIO * boundary),
+        "distinct": None if boundary is None else bool(j_int < DISTINCT_RATIO * boundary),
         "no_worse": bool(mae <= abs_mae + 1e-9) if n_paired else False,
     }
     reasons = {
@@ -296,6 +310,14 @@ def align(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, flo
         max_shift_m=float(max_shift_m),
         mae_m=mae,
     )
+
+
+def _best(shifts: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, float]:
+    """The shift of least objective; ties (within 1e-9 relative) go to the smallest shift."""
+    low = float(np.min(j))
+    tied = np.nonzero(j <= low + 1e-9 * (1.0 + abs(low)))[0] if np.isfinite(low) else np.arange(len(j))
+    pick = tied[int(np.argmin(np.hypot(shifts[tied, 0], shifts[tied, 1])))]
+    return shifts[pick], low
 
 
 def _batched(fn, shifts: np.ndarray, budget: int = 4_000_000) -> np.ndarray:
@@ -378,18 +400,18 @@ def discontinuity_mask(reference: np.ndarray, step_m: float = EDGE_STEP_M, dilat
     return mask
 
 
-def sparsification(abs_err: np.ndarray, order_key: np.ndarray, fractions=SPARSIFICATION_FRACTIONS) -> np.ndarray:
-    """MAE of the pixels left after removing the fraction f with the largest ``order_key``.
+def sparsification(abs_err: np.ndarray, order: np.ndarray, fractions=SPARSIFICATION_FRACTIONS) -> np.ndarray:
+    """MAE of the pixels left after removing the fraction f ranked first by ``order``.
 
     Args:
         abs_err: [N] absolute errors (metres).
-        order_key: [N] the ranking (σ, or |error| for the oracle); largest removed first.
+        order: [N] permutation ranking the pixels, first removed first (largest σ first, or
+            largest |error| first for the oracle).
         fractions: removed fractions in [0, 1).
 
     Returns:
         [len(fractions)] MAE in metres.
     """
-    order = np.argsort(-np.asarray(order_key, float), kind="stable")
     e = np.asarray(abs_err, float)[order]
     n = e.size
     tail = np.concatenate([np.cumsum(e[::-1])[::-1], [0.0]])  # tail[i] = sum of e[i:]
@@ -397,10 +419,18 @@ def sparsification(abs_err: np.ndarray, order_key: np.ndarray, fractions=SPARSIF
     return tail[removed] / (n - removed)
 
 
-def ause(abs_err: np.ndarray, sigma: np.ndarray, fractions=SPARSIFICATION_FRACTIONS) -> tuple[float, np.ndarray, np.ndarray]:
-    """Area under the sparsification error: (AUSE in metres, σ curve, oracle curve)."""
-    by_sigma = sparsification(abs_err, sigma, fractions)
-    oracle = sparsification(abs_err, abs_err, fractions)
+def ause(abs_err: np.ndarray, sigma: np.ndarray, fractions=SPARSIFICATION_FRACTIONS,
+         sigma_order: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+    """Area under the sparsification error: (AUSE in metres, σ curve, oracle curve).
+
+    Args:
+        abs_err: [N] absolute errors (metres); sigma: [N] predicted σ (metres).
+        sigma_order: optional precomputed ``argsort(-sigma, stable)``.
+    """
+    if sigma_order is None:
+        sigma_order = np.argsort(-np.asarray(sigma, float), kind="stable")
+    by_sigma = sparsification(abs_err, sigma_order, fractions)
+    oracle = sparsification(np.sort(abs_err)[::-1], np.arange(abs_err.size), fractions)
     gap = by_sigma - oracle
     area = float(np.sum(0.5 * (gap[1:] + gap[:-1]) * np.diff(fractions)))
     return area, by_sigma, oracle
@@ -428,8 +458,9 @@ def uncertainty_metrics(err: np.ndarray, sigma: np.ndarray) -> dict:
     """
     relief = err - np.median(err)
     out = {"n": int(err.size), "sigma_mean_m": _num(np.mean(sigma))}
+    order = np.argsort(-sigma, kind="stable")
     for frame, r in (("abs", err), ("relief", relief)):
-        area, curve, oracle = ause(np.abs(r), sigma)
+        area, curve, oracle = ause(np.abs(r), sigma, sigma_order=order)
         out[frame] = {
             "nll": gaussian_nll(r, sigma),
             "interval_coverage_pct": interval_coverage(r, sigma, INTERVAL_LEVELS),
