@@ -120,7 +120,17 @@ def crs_label(crs) -> str | None:
     if crs is None:
         return None
     epsg = crs.to_epsg() if hasattr(crs, "to_epsg") else None
-    return f"EPSG:{epsg}" if epsg else crs.to_wkt()
+    if epsg:
+        return f"EPSG:{epsg}"
+    try:  # a compound CRS such as EPSG:32740+5773 (UTM 40S + EGM96 height)
+        from pyproj import CRS as ProjCRS
+
+        codes = [sub.to_epsg() for sub in ProjCRS.from_user_input(crs.to_wkt()).sub_crs_list]
+        if codes and all(codes):
+            return "EPSG:" + "+".join(str(c) for c in codes)
+    except Exception:  # not parseable by pyproj: fall back to the WKT
+        pass
+    return crs.to_wkt()
 
 
 def parse_crs(value, what: str):
@@ -314,9 +324,12 @@ def warp_raster(path, grid: Grid, crs_option=None) -> tuple[np.ndarray, dict]:
             left, bottom, right, top = transform_bounds(grid.crs, crs, *grid.bounds, densify_pts=21)
             margin = 3 * ref_px
             window = from_bounds(left - margin, bottom - margin, right + margin, top + margin, src.transform)
-            window = window.round_offsets().round_lengths().intersection(
-                rasterio.windows.Window(0, 0, src.width, src.height)
-            )
+            try:
+                window = window.round_offsets().round_lengths().intersection(
+                    rasterio.windows.Window(0, 0, src.width, src.height)
+                )
+            except rasterio.errors.WindowError:
+                raise _no_overlap(path, ref_bounds, grid) from None
             block = src.read(1, window=window, masked=True).astype(np.float64).filled(np.nan)
             out = np.full(grid.shape, np.nan)
             reproject(

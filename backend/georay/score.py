@@ -705,7 +705,7 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
         BadInput: every unusable file or parameter, before anything is computed.
     """
     from georay.errors import BadInput
-    from georay.reference import check_same_grid, load_reference, read_raster, resolve_datum
+    from georay.reference import DATUM_TAG, check_same_grid, load_reference, parse_datum, read_raster, resolve_datum
 
     if max_shift_m < 0 or not math.isfinite(max_shift_m):
         raise BadInput(f"--max-shift-m must be a non-negative number of metres, not {max_shift_m}")
@@ -715,8 +715,8 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
     if not np.isfinite(dsm.data).any():
         raise BadInput(f"DSM {dsm_path} has no valid height (all nodata)")
     datum, datum_source = resolve_datum(dsm_datum, dsm.tags, dsm.grid.crs, f"DSM {dsm_path}")
-    if dsm_datum is not None and "VERTICAL_DATUM" in dsm.tags and log:
-        log(f"--dsm-datum {datum} used instead of the DSM's VERTICAL_DATUM tag {dsm.tags['VERTICAL_DATUM']!r}")
+    if dsm_datum is not None and DATUM_TAG in dsm.tags and parse_datum(dsm.tags[DATUM_TAG]) != datum and log:
+        log(f"--dsm-datum {datum} used instead of the DSM's {DATUM_TAG} tag {dsm.tags[DATUM_TAG]!r}")
     sigma = None
     if sigma_path:
         sig = read_raster(sigma_path, "σ raster")

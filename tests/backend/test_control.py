@@ -209,3 +209,28 @@ def test_gcp_file_without_the_height_field_is_refused_and_writes_nothing(scene):
         msg = events[-1]["message"]
         assert os.path.basename(path) in msg and "'height'" in msg and "elevation" in msg
     assert set(os.listdir(tmp)) == before
+
+
+def test_gcp_heights_in_egm96_are_converted_to_the_dsm_datum(scene):
+    from georay.geo import geoid_undulation
+
+    tmp, truth, x, y = scene
+    dsm = write_raster(tmp / "dsm.tif", truth + 5.0, tags={"VERTICAL_DATUM": "ellipsoid"})
+    r, c = _pick(4, seed=2)
+    lon, lat = utm_to_lonlat(x[r, c], y[r, c], EPSG)
+    orthometric = truth[r, c] - geoid_undulation(lon, lat)
+    gcps = write_geojson(tmp / "g.geojson", lon, lat, orthometric)
+    report = control_dsm(dsm, gcps, "h", tmp / "o.tif", mode="scalar", gcps_datum="egm96")
+    assert report["vertical_datum"] == {"dsm": "ellipsoid", "dsm_source": "tag", "gcps": "egm96"}
+    assert report["correction"]["coefficients"]["a_m"] == pytest.approx(-5.0, abs=1e-3)
+    unconverted = control_dsm(dsm, gcps, "h", tmp / "o2.tif", mode="scalar")
+    assert unconverted["correction"]["coefficients"]["a_m"] == pytest.approx(-5.0 - geoid_undulation(lon, lat).mean(), abs=1e-3)
+
+
+def test_csv_with_projected_xy_and_no_crs_is_refused(scene):
+    tmp, truth, x, y = scene
+    dsm = write_raster(tmp / "dsm.tif", truth)
+    path = _csv(tmp / "utm.csv", [x[5, 5]], [y[5, 5]], [1.0])
+    with pytest.raises(BadInput, match="--gcps-crs"):
+        control_dsm(dsm, path, "h", tmp / "o.tif")
+    assert not (tmp / "o.tif").exists()

@@ -174,31 +174,36 @@ def test_tile_summary_means_bootstrap_and_paired_comparison():
 
 # --- files: references in other CRSs, point clouds, datums, bad input ----------------------------
 
-def test_laz_reference_scores_like_the_same_surface_as_a_raster(tmp_path, truth):
+def _write_laz(path, heights, crs):
+    """A LAZ of ``heights`` on the test grid: the surface as top return, a ground return 4 m
+    lower in every cell, and one high-noise point (class 18) 300 m up."""
     import laspy
     from pyproj import CRS as ProjCRS
 
     cols, rows = grid_coords()
     x = X0 + cols + 0.5
     y = Y0 - rows - 0.5
-    # the surface as the top return, plus a ground return 4 m lower in every cell, and a noise point
     xs = np.concatenate([x.ravel(), x.ravel() + 0.2, [x[5, 5]]])
     ys = np.concatenate([y.ravel(), y.ravel() - 0.2, [y[5, 5]]])
-    zs = np.concatenate([truth.ravel(), truth.ravel() - 4.0, [truth[5, 5] + 300.0]])
-    cls = np.concatenate([np.full(truth.size, 6), np.full(truth.size, 2), [18]]).astype(np.uint8)
+    zs = np.concatenate([heights.ravel(), heights.ravel() - 4.0, [heights[5, 5] + 300.0]])
+    cls = np.concatenate([np.full(heights.size, 6), np.full(heights.size, 2), [18]]).astype(np.uint8)
     header = laspy.LasHeader(point_format=6, version="1.4")
     header.scales = [0.001, 0.001, 0.001]
     header.offsets = [X0, Y0 - SIZE, 0.0]
-    header.add_crs(ProjCRS.from_epsg(EPSG))
+    header.add_crs(ProjCRS.from_user_input(crs))
     las = laspy.LasData(header)
     las.x, las.y, las.z, las.classification = xs, ys, zs, cls
-    laz = tmp_path / "ref.laz"
-    las.write(str(laz))
+    las.write(str(path))
+    return str(path)
+
+
+def test_laz_reference_scores_like_the_same_surface_as_a_raster(tmp_path, truth):
+    laz = _write_laz(tmp_path / "ref.laz", truth, f"EPSG:{EPSG}")
 
     dsm_values = truth + np.random.default_rng(2).normal(0, 0.7, truth.shape)
     dsm = write_raster(tmp_path / "dsm.tif", dsm_values)
     ref_tif = write_raster(tmp_path / "ref.tif", truth)
-    from_laz, info, _ = score_files(dsm, str(laz), max_shift_m=0)
+    from_laz, info, _ = score_files(dsm, laz, max_shift_m=0)
     from_tif, _, _ = score_files(dsm, ref_tif, max_shift_m=0)
     assert info["reference"]["kind"] == "point cloud" and info["reference"]["crs"] == f"EPSG:{EPSG}"
     for key in ("mae_m", "rmse_m", "median_m"):
@@ -247,6 +252,12 @@ def test_egm96_reference_against_ellipsoidal_dsm_scores_like_one_datum(tmp_path,
     for r in (converted, by_option):
         assert r.metrics["abs"]["mae_m"] == pytest.approx(one_datum.metrics["abs"]["mae_m"], abs=1e-3)
     assert unconverted.metrics["abs"]["mae_m"] == pytest.approx(float(undulation.mean()), abs=0.3)
+    # a LAZ whose header CRS is compound (UTM 40S + EGM96 height) is converted from its header
+    laz = _write_laz(tmp_path / "ref_egm.laz", truth - undulation, "EPSG:32740+5773")
+    from_laz, laz_inputs, _ = score_files(dsm, laz, max_shift_m=0)
+    assert laz_inputs["reference"]["vertical_datum_source"] == "crs"
+    assert laz_inputs["reference"]["crs"] == "EPSG:32740+5773"
+    assert from_laz.metrics["abs"]["mae_m"] == pytest.approx(one_datum.metrics["abs"]["mae_m"], abs=2e-3)
     # and both in EGM96: the DSM declared orthometric against the EGM96 reference
     dsm_egm = write_raster(tmp_path / "dsm_egm.tif", dsm_values - undulation, tags={"VERTICAL_DATUM": "egm96"})
     both_egm, _, _ = score_files(dsm_egm, ref_egm, max_shift_m=0)
@@ -314,9 +325,13 @@ def test_cli_tiles_csv_gives_rows_means_and_comparison(tmp_path, truth):
             lines.append(f"{os.path.basename(path)},,{os.path.basename(ref)},{method},t{t}")
     (tmp_path / "tiles.csv").write_text("\n".join(lines) + "\n")
     out_json = str(tmp_path / "tiles.json")
+    (tmp_path / "errors").mkdir()
     code, events = _run_cli(["score", "--tiles", str(tmp_path / "tiles.csv"), "--max-shift-m", "0", "--out-json", out_json,
-                             "--out-html", str(tmp_path / "tiles.html")])
+                             "--out-html", str(tmp_path / "tiles.html"), "--out-error", str(tmp_path / "errors")])
     assert code == 0, events[-1]
+    assert sorted(os.listdir(tmp_path / "errors")) == sorted(f"{m}_t{t}_error.tif" for m in "ab" for t in range(3))
+    page = (tmp_path / "tiles.html").read_text(encoding="utf-8")
+    assert "Paired comparison" in page and "Tile means" in page and page.count("data:image/png;base64,") == 1
     doc = json.load(open(out_json))
     assert len(doc["rows"]) == 6
     assert doc["summary"]["methods"]["a"]["means"]["abs_mae_m"]["mean"] == pytest.approx(1.2, abs=1e-5)
