@@ -27,6 +27,7 @@ from georay.geo import VERTICAL_DATUMS, convert_heights, transform_xy
 
 POINT_CLOUD_SUFFIXES = (".las", ".laz")
 LIDAR_NOISE_CLASSES = (7, 18)
+LIDAR_CHUNK_POINTS = 2_000_000
 DATUM_TAG = "VERTICAL_DATUM"
 
 
@@ -375,43 +376,39 @@ def grid_point_cloud(path, grid: Grid, crs_option=None) -> tuple[np.ndarray, dic
     path = Path(path)
     if not path.is_file():
         raise BadInput(f"reference {path} does not exist")
+    top = np.full(grid.height * grid.width, -np.inf)
+    n_total = n_kept = n_inside = 0
+    lo = np.array([np.inf, np.inf])
+    hi = -lo
     try:
-        las = laspy.read(path)
+        with laspy.open(path) as reader:
+            crs, crs_source = _point_cloud_crs(reader.header, path, crs_option)
+            horizontal = _horizontal_part(crs).to_wkt()
+            for chunk in reader.chunk_iterator(LIDAR_CHUNK_POINTS):
+                n_total += len(chunk)
+                keep = ~np.isin(np.asarray(chunk.classification), LIDAR_NOISE_CLASSES)
+                z = np.asarray(chunk.z, float)[keep]
+                n_kept += z.size
+                if not z.size:
+                    continue
+                gx, gy = transform_xy(np.asarray(chunk.x, float)[keep], np.asarray(chunk.y, float)[keep], horizontal,
+                                      grid.crs.to_wkt())
+                lo = np.minimum(lo, [np.min(gx), np.min(gy)])
+                hi = np.maximum(hi, [np.max(gx), np.max(gy)])
+                row, col = grid.rowcol(gx, gy)
+                r = np.floor(row + 0.5).astype(np.int64)
+                c = np.floor(col + 0.5).astype(np.int64)
+                inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width) & np.isfinite(z)
+                n_inside += int(inside.sum())
+                np.maximum.at(top, r[inside] * grid.width + c[inside], z[inside])
+    except (BadInput, MemoryError):
+        raise
     except Exception as exc:  # laspy raises several types for a corrupt or foreign file
         raise BadInput(f"reference {path} could not be read as LAS/LAZ: {exc}") from None
-    if crs_option:
-        crs = parse_crs(crs_option, "--reference-crs")
-        crs_source = "option"
-    else:
-        try:
-            header_crs = las.header.parse_crs()
-        except Exception:  # a malformed GeoTIFF key / WKT VLR is an unknown CRS
-            header_crs = None
-        if header_crs is None:
-            raise BadInput(
-                f"reference {path} has no CRS in its LAS header (unknown coordinate reference system): give --reference-crs"
-            )
-        crs = parse_crs(header_crs.to_wkt(), f"CRS in the header of {path}")
-        crs_source = "file"
-    x = np.asarray(las.x, float)
-    y = np.asarray(las.y, float)
-    z = np.asarray(las.z, float)
-    n_total = x.size
-    keep = ~np.isin(np.asarray(las.classification), LIDAR_NOISE_CLASSES)
-    x, y, z = x[keep], y[keep], z[keep]
-    if x.size == 0:
+    if n_kept == 0:
         raise BadInput(f"reference {path} has no points (after leaving out noise classes 7 and 18)")
-    horizontal = _horizontal_part(crs)
-    gx, gy = transform_xy(x, y, horizontal.to_wkt(), grid.crs.to_wkt())
-    row, col = grid.rowcol(gx, gy)
-    r = np.floor(row + 0.5).astype(np.int64)
-    c = np.floor(col + 0.5).astype(np.int64)
-    inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width) & np.isfinite(z)
-    if not inside.any():
-        bounds = (float(np.min(gx)), float(np.min(gy)), float(np.max(gx)), float(np.max(gy)))
-        raise _no_overlap(path, bounds, grid)
-    top = np.full(grid.height * grid.width, -np.inf)
-    np.maximum.at(top, r[inside] * grid.width + c[inside], z[inside])
+    if n_inside == 0:
+        raise _no_overlap(path, (lo[0], lo[1], hi[0], hi[1]), grid)
     top[np.isneginf(top)] = np.nan
     info = {
         "path": str(path),
@@ -420,11 +417,26 @@ def grid_point_cloud(path, grid: Grid, crs_option=None) -> tuple[np.ndarray, dic
         "crs_source": crs_source,
         "gridding": "highest return per cell, noise classes 7 and 18 left out",
         "points_total": int(n_total),
-        "points_on_grid": int(inside.sum()),
+        "points_on_grid": int(n_inside),
         "_tags": {},
         "_crs": crs,
     }
     return top.reshape(grid.shape), info
+
+
+def _point_cloud_crs(header, path, crs_option):
+    """(CRS, source) of a LAS/LAZ file: the option, else the header's GeoTIFF keys or WKT VLR."""
+    if crs_option:
+        return parse_crs(crs_option, "--reference-crs"), "option"
+    try:
+        header_crs = header.parse_crs()
+    except Exception:  # a malformed GeoTIFF key / WKT VLR is an unknown CRS
+        header_crs = None
+    if header_crs is None:
+        raise BadInput(
+            f"reference {path} has no CRS in its LAS header (unknown coordinate reference system): give --reference-crs"
+        )
+    return parse_crs(header_crs.to_wkt(), f"CRS in the header of {path}"), "file"
 
 
 def _horizontal_part(crs):

@@ -190,7 +190,8 @@ def _write_laz(path, heights, crs):
     header = laspy.LasHeader(point_format=6, version="1.4")
     header.scales = [0.001, 0.001, 0.001]
     header.offsets = [X0, Y0 - SIZE, 0.0]
-    header.add_crs(ProjCRS.from_user_input(crs))
+    if crs:
+        header.add_crs(ProjCRS.from_user_input(crs))
     las = laspy.LasData(header)
     las.x, las.y, las.z, las.classification = xs, ys, zs, cls
     las.write(str(path))
@@ -368,5 +369,37 @@ def test_bad_inputs_are_named_and_leave_no_output(tmp_path, truth):
     _bad(tmp_path, ["--dsm", dsm, "--reference", dsm, "--sigma", small_sigma], "sigma_small.tif", "another grid")
     _bad(tmp_path, ["--dsm", dsm, "--reference", dsm, "--reference-crs", "EPSG:999999"], "--reference-crs")
     _bad(tmp_path, ["--dsm", dsm, "--reference", str(tmp_path / "missing.laz")], "missing.laz", "does not exist")
+    las_no_crs = _write_laz(tmp_path / "nocrs.laz", truth, None)
+    _bad(tmp_path, ["--dsm", dsm, "--reference", las_no_crs], "nocrs.laz", "no CRS", "--reference-crs")
+    _bad(tmp_path, ["--dsm", dsm, "--reference", las_no_crs, "--reference-crs", "EPSG:32739"], "nocrs.laz", "does not overlap")
     with pytest.raises(BadInput, match="max-shift"):
         score_files(dsm, dsm, max_shift_m=-1)
+
+
+def test_real_s2p_dsm_against_itself_moved_by_a_warped_sub_pixel_shift(tmp_path):
+    """Real steep terrain with holes (the S2P DSM of the Pleiades pair): the reference is the same
+    DSM georeferenced 1.25 m east, 0.75 m south and 4 m up, warped by GDAL onto the DSM grid."""
+    from rasterio.transform import Affine
+    from rasterio.windows import Window
+
+    from .conftest import PAIR
+
+    source = PAIR / "s2p_dsm.tif"
+    if not source.is_file():
+        pytest.skip(f"{source} is not available")
+    with rasterio.open(source) as src:
+        window = Window(200, 200, 256, 256)
+        heights = src.read(1, window=window)
+        transform = src.window_transform(window)
+        crs = src.crs
+    assert 0.01 < np.isnan(heights).mean() < 0.5
+    dsm = write_raster(tmp_path / "dsm.tif", heights, crs=crs, transform=transform)
+    ref = write_raster(tmp_path / "ref.tif", heights + 4.0, crs=crs, transform=Affine.translation(1.25, -0.75) * transform)
+    result, inputs, _ = score_files(dsm, ref, max_shift_m=5.0)
+    al = result.metrics["alignment"]
+    assert inputs["reference"]["resampling"] == "bilinear"
+    assert al["accepted"], al["reason"]
+    # the DSM sits 1.25 m west, 0.75 m north and 4 m below the reference: t = (−1.25, +0.75, −4)
+    assert abs(al["shift_m"]["east"] + 1.25) <= 0.125 and abs(al["shift_m"]["north"] - 0.75) <= 0.125
+    assert al["shift_m"]["up"] == pytest.approx(-4.0, abs=0.05)
+    assert result.metrics["aln"]["mae_m"] < 0.1 < 4.0 < result.metrics["abs"]["mae_m"]

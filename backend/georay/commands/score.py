@@ -22,7 +22,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--dsm", help="DSM GeoTIFF to score (heights in metres)")
     parser.add_argument("--sigma", help="σ raster (1-sigma height uncertainty, metres) on the DSM's grid")
     parser.add_argument("--reference", help="reference: a raster DSM in any CRS, or a .las/.laz point cloud")
-    parser.add_argument("--reference-crs", help="CRS of the reference when its file has none (e.g. EPSG:32640)")
+    parser.add_argument("--reference-crs", help="CRS of the reference when its file has none, or to override it (e.g. EPSG:32640)")
     parser.add_argument("--reference-datum", choices=("ellipsoid", "egm96"),
                         help="vertical datum of the reference (default: its VERTICAL_DATUM tag or compound CRS, else ellipsoid)")
     parser.add_argument("--dsm-datum", choices=("ellipsoid", "egm96"),
