@@ -3,4 +3,16 @@
 
 def all_algorithms():
     """A fresh instance of every GeoRay algorithm."""
-    return []
+    from .applycontrol import ApplyControlAlgorithm
+    from .gaugediagnostics import GaugeDiagnosticsAlgorithm
+    from .generatesyntheticscene import GenerateSyntheticSceneAlgorithm
+    from .reconstruct import ReconstructAlgorithm
+    from .scoreagainstreference import ScoreAgainstReferenceAlgorithm
+
+    return [
+        ReconstructAlgorithm(),
+        ApplyControlAlgorithm(),
+        ScoreAgainstReferenceAlgorithm(),
+        GaugeDiagnosticsAlgorithm(),
+        GenerateSyntheticSceneAlgorithm(),
+    ]

@@ -1,0 +1,88 @@
+"""What every GeoRay algorithm shares: the backend check, the run, the help text."""
+
+from pathlib import Path
+
+from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
+from qgis.PyQt.QtCore import QCoreApplication
+from qgis.PyQt.QtGui import QIcon
+
+from .. import settings
+from ..backend import check_backend, locate_backend
+from ..runner import run_backend
+
+ICON = Path(__file__).resolve().parent.parent / "icons" / "georay.svg"
+
+
+class GeoRayAlgorithm(QgsProcessingAlgorithm):
+    """Base class: subclasses set ``COMMAND`` (the backend sub-command) and the texts."""
+
+    COMMAND = ""
+    DISPLAY = ""
+    GROUP = ""
+    GROUP_ID = ""
+    HELP = ""
+
+    def tr(self, text):
+        return QCoreApplication.translate(type(self).__name__, text)
+
+    def createInstance(self):  # noqa: N802 (QGIS' name)
+        return type(self)()
+
+    def displayName(self):  # noqa: N802 (QGIS' name)
+        return self.tr(self.DISPLAY)
+
+    def group(self):
+        return self.tr(self.GROUP)
+
+    def groupId(self):  # noqa: N802 (QGIS' name)
+        return self.GROUP_ID
+
+    def shortHelpString(self):  # noqa: N802 (QGIS' name)
+        return self.tr(self.HELP)
+
+    def icon(self):
+        return QIcon(str(ICON))
+
+    def svgIconPath(self):  # noqa: N802 (QGIS' name)
+        return str(ICON)
+
+    def canExecute(self):  # noqa: N802 (QGIS' name)
+        return check_backend(settings.backend_python(), self.COMMAND)
+
+    def run_backend(self, args, feedback, outputs=()):
+        """Run this algorithm's backend command (see :func:`georay_qgis.runner.run_backend`)."""
+        ok, message = self.canExecute()
+        if not ok:
+            raise QgsProcessingException(message)
+        backend = locate_backend(settings.backend_python())
+        return run_backend(backend, self.COMMAND, args, feedback, outputs)
+
+
+def option_value(options, index):
+    """The backend value of an enum parameter's selected ``index`` (``options``: (value, label))."""
+    return options[index][0]
+
+
+def require_file(path, what):
+    """Raise a clear QgsProcessingException unless the backend wrote ``path``."""
+    if not path or not Path(path).is_file():
+        raise QgsProcessingException(f"The GeoRay backend reported success but did not write the {what} ({path}).")
+
+
+def layer_path(layer):
+    """The file behind a map layer (its source without provider options)."""
+    from qgis.core import QgsProviderRegistry
+
+    decoded = QgsProviderRegistry.instance().decodeUri(layer.providerType(), layer.source())
+    return decoded.get("path") or layer.source()
+
+
+def number_outputs(values, keys, name=str.upper):
+    """Algorithm outputs ``{name(key): value}`` for the ``keys`` of ``values`` that are numbers
+    (a backend reports None where a metric is undefined: that output is then left unset)."""
+    found = {}
+    for key in keys:
+        value = (values or {}).get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            found[name(key)] = value
+    return found

@@ -1,0 +1,253 @@
+"""Reconstruct (``georay:reconstruct``): RPC views → DSM and σ rasters."""
+
+import json
+import os
+import re
+from pathlib import Path
+
+from qgis.core import (
+    QgsCoordinateReferenceSystem,
+    QgsCoordinateTransform,
+    QgsFeatureRequest,
+    QgsGeometry,
+    QgsProcessing,
+    QgsProcessingException,
+    QgsProcessingParameterDefinition,
+    QgsProcessingParameterEnum,
+    QgsProcessingParameterExtent,
+    QgsProcessingParameterFeatureSource,
+    QgsProcessingParameterFile,
+    QgsProcessingParameterMultipleLayers,
+    QgsProcessingParameterNumber,
+    QgsProcessingParameterRasterDestination,
+    QgsProcessingParameterString,
+    QgsProcessingUtils,
+)
+
+from .. import settings
+from ..rpc_check import rpc_problem
+from ..styles import DSM, SIGMA, ResultGroup, StyledResult, load_on_completion
+from .base import GeoRayAlgorithm, layer_path, option_value, require_file
+
+MAX_VIEWS = 6
+DEVICES = [("auto", "auto (CUDA when the backend has it, else CPU)"), ("cpu", "CPU"), ("cuda", "CUDA GPU")]
+DATUMS = [("ellipsoid", "WGS84 ellipsoid (the RPC frame)"), ("egm96", "EGM96 geoid (orthometric)")]
+SCHEDULER_PATTERN = re.compile(r"^(local|threads|tcp://[^\s:/]+:\d+)$")
+WGS84 = "EPSG:4326"
+
+
+def reconstruct_args(
+    views,
+    out_dsm,
+    out_sigma,
+    reference_view=0,
+    aoi_lonlat=None,
+    aoi_file=None,
+    resolution_m=None,
+    device="auto",
+    model=None,
+    vertical_datum="ellipsoid",
+    scheduler=None,
+):
+    """The ``georay reconstruct`` argument list.
+
+    Args:
+        views: image paths (2..6), each with its RPC camera.
+        out_dsm, out_sigma: GeoTIFF paths to write.
+        reference_view: index into ``views`` (0 = first).
+        aoi_lonlat: ``(min_lon, min_lat, max_lon, max_lat)`` degrees, or None.
+        aoi_file: a GeoJSON polygon (EPSG:4326) instead of ``aoi_lonlat``.
+        resolution_m: output ground sample distance in metres; None = the reference view's GSD.
+        device: ``auto``, ``cpu`` or ``cuda``.
+        model: a model file; None = the backend's embedded default.
+        vertical_datum: ``ellipsoid`` or ``egm96``.
+        scheduler: None (in-process), ``local``, ``threads`` or ``tcp://host:port``.
+    """
+    if len(views) < 2:
+        raise ValueError("reconstruct needs at least two views")
+    if aoi_lonlat is not None and aoi_file is not None:
+        raise ValueError("give either an AOI extent or an AOI file, not both")
+    args = ["--images", *[str(v) for v in views], "--reference-view", str(int(reference_view))]
+    if aoi_lonlat is not None:
+        args += ["--aoi", ",".join(f"{float(v):.9f}" for v in aoi_lonlat)]
+    if aoi_file is not None:
+        args += ["--aoi-file", str(aoi_file)]
+    if resolution_m is not None:
+        args += ["--resolution", f"{float(resolution_m):g}"]
+    args += ["--device", device]
+    if model:
+        args += ["--model", str(model)]
+    args += ["--vertical-datum", vertical_datum]
+    if scheduler:
+        args += ["--scheduler", scheduler]
+    return args + ["--out-dsm", str(out_dsm), "--out-sigma", str(out_sigma)]
+
+
+def resolve_model(value, models_folder):
+    """A model path: as given, or a bare file name looked up in the models folder."""
+    if not value:
+        return None
+    path = Path(value).expanduser()
+    if not path.is_absolute() and not path.exists() and models_folder:
+        return str(Path(models_folder) / path)
+    return str(path)
+
+
+def write_aoi_geojson(source, context, path):
+    """Write the union of a polygon source's features (in EPSG:4326) as a GeoJSON file."""
+    to_wgs84 = QgsCoordinateTransform(source.sourceCrs(), QgsCoordinateReferenceSystem(WGS84), context.transformContext())
+    geometries = []
+    for feature in source.getFeatures(QgsFeatureRequest().setNoAttributes()):
+        geometry = QgsGeometry(feature.geometry())
+        if geometry.isEmpty():
+            continue
+        geometry.transform(to_wgs84)
+        geometries.append(geometry)
+    if not geometries:
+        raise QgsProcessingException("The AOI polygon layer has no polygon to use (empty, or nothing selected).")
+    union = QgsGeometry.unaryUnion(geometries)
+    collection = {
+        "type": "FeatureCollection",
+        "features": [{"type": "Feature", "properties": {}, "geometry": json.loads(union.asJson(9))}],
+    }
+    Path(path).write_text(json.dumps(collection))
+    return path
+
+
+class ReconstructAlgorithm(GeoRayAlgorithm):
+    """Views with RPC cameras → DSM (metres, UTM) and σ (1-sigma height uncertainty, metres)."""
+
+    VIEWS = "VIEWS"
+    REFERENCE_VIEW = "REFERENCE_VIEW"
+    AOI = "AOI"
+    AOI_LAYER = "AOI_LAYER"
+    RESOLUTION = "RESOLUTION"
+    DEVICE = "DEVICE"
+    MODEL = "MODEL"
+    VERTICAL_DATUM = "VERTICAL_DATUM"
+    SCHEDULER = "SCHEDULER"
+    OUTPUT_DSM = "OUTPUT_DSM"
+    OUTPUT_SIGMA = "OUTPUT_SIGMA"
+
+    COMMAND = "reconstruct"
+    DISPLAY = "Reconstruct"
+    GROUP = "Surface models"
+    GROUP_ID = "surfacemodels"
+    HELP = (
+        "Turns two to six satellite views with RPC camera metadata into a digital surface model "
+        "(heights in metres, absolute geodetic frame, UTM grid) and a σ raster (predicted 1-sigma "
+        "height uncertainty in metres) on the same grid.\n\n"
+        "Views: the images as delivered, with RPC tags, .RPB, _RPC.TXT or RPC XML next to them. "
+        "Reference view: position in the views list, 0 = the first. Area of interest: an extent, "
+        "or a polygon layer (use one, not both); empty = the reference view's footprint. "
+        "Resolution: empty = the reference view's ground sample distance.\n\n"
+        "The heights are only as absolute as the RPCs: correct the datum with Apply Control when "
+        "you have ground control points."
+    )
+
+    def name(self):
+        return "reconstruct"
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
+        self.addParameter(QgsProcessingParameterMultipleLayers(self.VIEWS, self.tr("Views (images with RPC cameras)"), QgsProcessing.TypeRaster))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.REFERENCE_VIEW, self.tr("Reference view (position in the views list, 0 = first)"),
+            QgsProcessingParameterNumber.Integer, 0, False, 0, MAX_VIEWS - 1))
+        self.addParameter(QgsProcessingParameterExtent(self.AOI, self.tr("Area of interest (extent)"), optional=True))
+        self.addParameter(QgsProcessingParameterFeatureSource(
+            self.AOI_LAYER, self.tr("Area of interest (polygon layer)"), [QgsProcessing.TypeVectorPolygon], optional=True))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.RESOLUTION, self.tr("Resolution (m; empty = the reference view's ground sample distance)"),
+            QgsProcessingParameterNumber.Double, None, True, 0.05, 100.0))
+        device_default = [value for value, _ in DEVICES].index(settings.default_device())
+        self.addParameter(QgsProcessingParameterEnum(
+            self.DEVICE, self.tr("Device"), [label for _, label in DEVICES], defaultValue=device_default))
+        model = QgsProcessingParameterFile(
+            self.MODEL, self.tr("Model file (empty = the embedded default; a bare name is looked up in the models folder)"),
+            optional=True, fileFilter="Model files (*.safetensors *.pt *.pth);;All files (*)")
+        model.setFlags(model.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        self.addParameter(model)
+        self.addParameter(QgsProcessingParameterEnum(
+            self.VERTICAL_DATUM, self.tr("Vertical datum of the heights"), [label for _, label in DATUMS], defaultValue=0))
+        scheduler = QgsProcessingParameterString(
+            self.SCHEDULER, self.tr("Scheduler (empty = in-process; local, threads or tcp://host:port of a Dask cluster)"),
+            optional=True)
+        scheduler.setFlags(scheduler.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        self.addParameter(scheduler)
+        self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_DSM, self.tr("DSM")))
+        self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_SIGMA, self.tr("σ (height uncertainty)")))
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS' name)
+        ok, message = super().checkParameterValues(parameters, context)
+        if not ok:
+            return ok, message
+        problem = self._problem(parameters, context)
+        return (False, problem) if problem else (True, "")
+
+    def _problem(self, parameters, context):
+        views = self.parameterAsLayerList(parameters, self.VIEWS, context)
+        if len(views) < 2:
+            return (f"Reconstruct needs at least two views of the same area; got {len(views)}. "
+                    "Add another image of the scene with its RPC camera.")
+        if len(views) > MAX_VIEWS:
+            return f"Reconstruct takes at most {MAX_VIEWS} views; got {len(views)}."
+        reference = self.parameterAsInt(parameters, self.REFERENCE_VIEW, context)
+        if reference >= len(views):
+            return f"Reference view {reference} does not exist: there are {len(views)} views (0 to {len(views) - 1})."
+        for layer in views:
+            problem = rpc_problem(layer_path(layer), layer.name())
+            if problem:
+                return problem
+        has_extent = parameters.get(self.AOI) not in (None, "")
+        if has_extent and parameters.get(self.AOI_LAYER) not in (None, ""):
+            return "Give the area of interest either as an extent or as a polygon layer, not both."
+        scheduler = (self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip()
+        if scheduler and not SCHEDULER_PATTERN.match(scheduler):
+            return f"Scheduler '{scheduler}' is not understood: leave it empty, or use local, threads or tcp://host:port."
+        model = resolve_model(self.parameterAsFile(parameters, self.MODEL, context), settings.models_folder())
+        if model and not Path(model).is_file():
+            return f"Model file {model} does not exist (a bare name is looked up in the GeoRay models folder)."
+        return ""
+
+    def _aoi(self, parameters, context):
+        """``(aoi_lonlat, aoi_file)`` from the AOI parameters."""
+        if parameters.get(self.AOI) not in (None, ""):
+            rect = self.parameterAsExtent(parameters, self.AOI, context, QgsCoordinateReferenceSystem(WGS84))
+            if not rect.isNull() and not rect.isEmpty():
+                return (rect.xMinimum(), rect.yMinimum(), rect.xMaximum(), rect.yMaximum()), None
+        if parameters.get(self.AOI_LAYER) not in (None, ""):
+            source = self.parameterAsSource(parameters, self.AOI_LAYER, context)
+            if source is not None:
+                path = QgsProcessingUtils.generateTempFilename("georay_aoi.geojson")
+                return None, write_aoi_geojson(source, context, path)
+        return None, None
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+        views = [layer_path(layer) for layer in self.parameterAsLayerList(parameters, self.VIEWS, context)]
+        aoi_lonlat, aoi_file = self._aoi(parameters, context)
+        resolution = parameters.get(self.RESOLUTION)
+        out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT_DSM, context)
+        out_sigma = self.parameterAsOutputLayer(parameters, self.OUTPUT_SIGMA, context)
+        args = reconstruct_args(
+            views,
+            out_dsm,
+            out_sigma,
+            reference_view=self.parameterAsInt(parameters, self.REFERENCE_VIEW, context),
+            aoi_lonlat=aoi_lonlat,
+            aoi_file=aoi_file,
+            resolution_m=None if resolution in (None, "") else self.parameterAsDouble(parameters, self.RESOLUTION, context),
+            device=option_value(DEVICES, self.parameterAsEnum(parameters, self.DEVICE, context)),
+            model=resolve_model(self.parameterAsFile(parameters, self.MODEL, context), settings.models_folder()),
+            vertical_datum=option_value(DATUMS, self.parameterAsEnum(parameters, self.VERTICAL_DATUM, context)),
+            scheduler=(self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip() or None,
+        )
+        for directory in {os.path.dirname(out_dsm), os.path.dirname(out_sigma)}:
+            if directory:
+                os.makedirs(directory, exist_ok=True)
+        self.run_backend(args, feedback, outputs=[out_dsm, out_sigma])
+        require_file(out_dsm, "DSM")
+        require_file(out_sigma, "σ raster")
+        group = ResultGroup("GeoRay Reconstruct")
+        load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM (m)", group, 10, with_hillshade=True), self.OUTPUT_DSM)
+        load_on_completion(context, out_sigma, StyledResult.create(SIGMA, "σ height uncertainty (m)", group, 0, visible=False), self.OUTPUT_SIGMA)
+        return {self.OUTPUT_DSM: out_dsm, self.OUTPUT_SIGMA: out_sigma}

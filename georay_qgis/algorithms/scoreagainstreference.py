@@ -1,0 +1,196 @@
+"""Score Against Reference (``georay:scoreagainstreference``): SatGauge metrics of a DSM."""
+
+import json
+from pathlib import Path
+
+from qgis.core import (
+    QgsProcessingException,
+    QgsProcessingOutputNumber,
+    QgsProcessingParameterCrs,
+    QgsProcessingParameterDefinition,
+    QgsProcessingParameterEnum,
+    QgsProcessingParameterFile,
+    QgsProcessingParameterFileDestination,
+    QgsProcessingParameterNumber,
+    QgsProcessingParameterRasterDestination,
+    QgsProcessingParameterRasterLayer,
+)
+
+from ..styles import ERROR, ResultGroup, StyledResult, load_on_completion
+from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, require_file
+
+try:  # QGIS ≥ 3.22 has the parameter type; the build may still lack a point-cloud provider
+    from qgis.core import QgsProcessingParameterPointCloudLayer
+except ImportError:  # pragma: no cover - older or trimmed builds
+    QgsProcessingParameterPointCloudLayer = None
+
+REFERENCE_DATUMS = [("", "as recorded in the reference (datum tag or compound CRS; else ellipsoid)"),
+                    ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
+DSM_DATUMS = [("", "as recorded in the DSM (datum tag; else ellipsoid)"), ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
+# The backend's headline numbers (georay.score.headline), also given as algorithm outputs.
+HEADLINE = {
+    "abs_mae_m": "Abs. MAE (m)", "aln_mae_m": "Aln. MAE (m)", "reg": "Alignment accepted (Reg.)",
+    "pag_c_2.5_pct": "PAG^c 2.5 m (%)", "pag_c_7.5_pct": "PAG^c 7.5 m (%)", "coverage_pct": "Coverage (%)",
+    "rf_pct": "Relief fidelity RF (%)", "edge_mae_m": "MAE on height discontinuities (m)",
+    "nll": "Gaussian NLL", "cov68_pct": "Interval coverage 68.3 % (%)", "cov95_pct": "Interval coverage 95 % (%)",
+    "cov68_relief_pct": "Interval coverage 68.3 %, relief frame (%)",
+    "cov95_relief_pct": "Interval coverage 95 %, relief frame (%)", "ause_m": "AUSE (m)",
+}
+
+
+def output_name(key):
+    """Algorithm output name of a headline key: ``pag_c_2.5_pct`` → ``PAG_C_2_5_PCT``."""
+    return key.upper().replace(".", "_")
+POINT_CLOUD_SUFFIXES = (".las", ".laz")
+
+
+def score_args(dsm, reference, out_json, out_html, out_error, sigma=None, reference_crs=None,
+               reference_datum=None, dsm_datum=None, k=0):
+    """The ``georay score`` argument list."""
+    args = ["--dsm", str(dsm)]
+    if sigma:
+        args += ["--sigma", str(sigma)]
+    args += ["--reference", str(reference)]
+    if reference_crs:
+        args += ["--reference-crs", reference_crs]
+    if reference_datum:
+        args += ["--reference-datum", reference_datum]
+    if dsm_datum:
+        args += ["--dsm-datum", dsm_datum]
+    return args + ["--k", str(int(k)), "--out-json", str(out_json), "--out-html", str(out_html), "--out-error", str(out_error)]
+
+
+def headline_lines(metrics, prefix=""):
+    """``name: value`` lines of every number in a (nested) metrics dict, for the log."""
+    lines = []
+    for key, value in (metrics or {}).items():
+        name = HEADLINE.get(key, key) if not prefix else f"{prefix}{key}"
+        if isinstance(value, dict):
+            lines += headline_lines(value, f"{name}.")
+        elif isinstance(value, bool) or value is None or isinstance(value, str):
+            lines.append(f"{name}: {value}")
+        elif isinstance(value, (int, float)):
+            lines.append(f"{name}: {value:.4g}")
+    return lines
+
+
+class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
+    """DSM (+ σ) against a raster DSM or a LAS/LAZ lidar reference: HTML report, JSON, error raster."""
+
+    DSM = "DSM"
+    SIGMA = "SIGMA"
+    REFERENCE = "REFERENCE"
+    REFERENCE_POINTS = "REFERENCE_POINTS"
+    REFERENCE_FILE = "REFERENCE_FILE"
+    REFERENCE_CRS = "REFERENCE_CRS"
+    REFERENCE_DATUM = "REFERENCE_DATUM"
+    DSM_DATUM = "DSM_DATUM"
+    CONTROL_K = "CONTROL_K"
+    OUTPUT_HTML = "OUTPUT_HTML"
+    OUTPUT_JSON = "OUTPUT_JSON"
+    OUTPUT_ERROR = "OUTPUT_ERROR"
+
+    COMMAND = "score"
+    DISPLAY = "Score Against Reference"
+    GROUP = "Evaluation"
+    GROUP_ID = "evaluation"
+    HELP = (
+        "Scores a DSM (and optionally its σ raster) against a reference in the absolute frame, "
+        "with the SatGauge metrics: Abs. MAE, Aln. MAE after a bounded 3-DoF alignment (and "
+        "whether it was accepted), PAG^c at 2.5 and 7.5 m, coverage, relief fidelity, error on "
+        "height discontinuities and, with σ, Gaussian NLL, interval coverage at 68.3 / 95 % and "
+        "AUSE.\n\nReference: one of a raster DSM layer, a point cloud layer or a LAS/LAZ file "
+        "(gridded onto the DSM grid, highest return per cell). Reference CRS: only for a lidar "
+        "file without a CRS in its header. Control budget k: how many control points corrected "
+        "the DSM (0 = none), recorded with the result.\n\nThe HTML report opens in the results "
+        "viewer; the error raster (DSM − reference, metres) loads with a diverging ramp centred on 0."
+    )
+
+    def name(self):
+        return "scoreagainstreference"
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
+        self.addParameter(QgsProcessingParameterRasterLayer(self.DSM, self.tr("DSM")))
+        self.addParameter(QgsProcessingParameterRasterLayer(self.SIGMA, self.tr("σ raster (optional)"), optional=True))
+        self.addParameter(QgsProcessingParameterRasterLayer(self.REFERENCE, self.tr("Reference DSM (raster layer)"), optional=True))
+        if QgsProcessingParameterPointCloudLayer is not None:
+            self.addParameter(QgsProcessingParameterPointCloudLayer(
+                self.REFERENCE_POINTS, self.tr("Reference point cloud (layer)"), optional=True))
+        self.addParameter(QgsProcessingParameterFile(
+            self.REFERENCE_FILE, self.tr("Reference point cloud (LAS/LAZ file)"), optional=True,
+            fileFilter="LAS/LAZ point clouds (*.las *.laz *.LAS *.LAZ)"))
+        crs = QgsProcessingParameterCrs(self.REFERENCE_CRS, self.tr("Reference CRS (lidar file without one)"), optional=True)
+        crs.setFlags(crs.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        self.addParameter(crs)
+        self.addParameter(QgsProcessingParameterEnum(
+            self.REFERENCE_DATUM, self.tr("Reference vertical datum"), [label for _, label in REFERENCE_DATUMS], defaultValue=0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.DSM_DATUM, self.tr("DSM vertical datum"), [label for _, label in DSM_DATUMS], defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.CONTROL_K, self.tr("Control budget k (control points used on the DSM)"),
+            QgsProcessingParameterNumber.Integer, 0, False, 0))
+        self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_HTML, self.tr("Report"), "HTML files (*.html)"))
+        self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_JSON, self.tr("Metrics (JSON)"), "JSON files (*.json)"))
+        self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_ERROR, self.tr("Error (DSM − reference)")))
+        for key, label in HEADLINE.items():
+            self.addOutput(QgsProcessingOutputNumber(output_name(key), self.tr(label)))
+
+    def _references(self, parameters, context):
+        """Every reference the user gave, as ``(label, path)``."""
+        found = []
+        raster = self.parameterAsRasterLayer(parameters, self.REFERENCE, context)
+        if raster is not None:
+            found.append(("raster layer", layer_path(raster)))
+        if QgsProcessingParameterPointCloudLayer is not None and parameters.get(self.REFERENCE_POINTS) not in (None, ""):
+            cloud = self.parameterAsPointCloudLayer(parameters, self.REFERENCE_POINTS, context)
+            if cloud is not None:
+                found.append(("point cloud layer", layer_path(cloud)))
+        path = self.parameterAsFile(parameters, self.REFERENCE_FILE, context)
+        if path:
+            found.append(("LAS/LAZ file", path))
+        return found
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS' name)
+        ok, message = super().checkParameterValues(parameters, context)
+        if not ok:
+            return ok, message
+        references = self._references(parameters, context)
+        if len(references) != 1:
+            given = ", ".join(label for label, _ in references) or "none"
+            return False, ("Give exactly one reference: a raster DSM layer, a point cloud layer or a "
+                           f"LAS/LAZ file (given: {given}).")
+        label, path = references[0]
+        if label != "raster layer" and Path(path).suffix.lower() not in POINT_CLOUD_SUFFIXES:
+            return False, f"The reference point cloud must be a LAS or LAZ file; {path} is not."
+        if label == "LAS/LAZ file" and not Path(path).is_file():
+            return False, f"The reference file {path} does not exist."
+        return True, ""
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+        dsm = layer_path(self.parameterAsRasterLayer(parameters, self.DSM, context))
+        sigma_layer = self.parameterAsRasterLayer(parameters, self.SIGMA, context)
+        references = self._references(parameters, context)
+        if len(references) != 1:
+            raise QgsProcessingException("Give exactly one reference: a raster DSM layer, a point cloud layer or a LAS/LAZ file.")
+        crs = self.parameterAsCrs(parameters, self.REFERENCE_CRS, context)
+        out_html = self.parameterAsFileOutput(parameters, self.OUTPUT_HTML, context)
+        out_json = self.parameterAsFileOutput(parameters, self.OUTPUT_JSON, context)
+        out_error = self.parameterAsOutputLayer(parameters, self.OUTPUT_ERROR, context)
+        args = score_args(
+            dsm, references[0][1], out_json, out_html, out_error,
+            sigma=layer_path(sigma_layer) if sigma_layer is not None else None,
+            reference_crs=crs.authid() if crs.isValid() else None,
+            reference_datum=option_value(REFERENCE_DATUMS, self.parameterAsEnum(parameters, self.REFERENCE_DATUM, context)) or None,
+            dsm_datum=option_value(DSM_DATUMS, self.parameterAsEnum(parameters, self.DSM_DATUM, context)) or None,
+            k=self.parameterAsInt(parameters, self.CONTROL_K, context),
+        )
+        self.run_backend(args, feedback, outputs=[out_json, out_html, out_error])
+        for path, what in ((out_json, "metrics JSON"), (out_html, "HTML report"), (out_error, "error raster")):
+            require_file(path, what)
+        metrics = json.loads(Path(out_json).read_text())
+        headline = metrics.get("headline") if isinstance(metrics, dict) else None
+        feedback.pushInfo("Metrics:\n" + "\n".join(headline_lines(headline or metrics)))
+        group = ResultGroup("GeoRay Score")
+        load_on_completion(context, out_error, StyledResult.create(ERROR, "Error DSM − reference (m)", group, 0), self.OUTPUT_ERROR)
+        results = {self.OUTPUT_HTML: out_html, self.OUTPUT_JSON: out_json, self.OUTPUT_ERROR: out_error}
+        return {**results, **number_outputs(headline, HEADLINE, output_name)}

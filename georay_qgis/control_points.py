@@ -1,0 +1,117 @@
+"""The "GeoRay control points" layer: a labelled memory point layer that Apply Control reads.
+
+Fields: ``id`` (text), ``height_m`` (metres, in the DSM's vertical datum), ``sigma_m`` (the
+point's own 1-sigma uncertainty, metres) and ``source`` (``typed`` or ``sampled from <layer>``).
+"""
+
+from qgis.core import (
+    QgsCoordinateTransform,
+    QgsFeature,
+    QgsField,
+    QgsGeometry,
+    QgsMarkerSymbol,
+    QgsPalLayerSettings,
+    QgsPointXY,
+    QgsProject,
+    QgsSingleSymbolRenderer,
+    QgsTextBufferSettings,
+    QgsTextFormat,
+    QgsVectorLayer,
+    QgsVectorLayerSimpleLabeling,
+)
+from qgis.PyQt.QtCore import QVariant
+from qgis.PyQt.QtGui import QColor
+
+CONTROL_POINTS_LAYER_NAME = "GeoRay control points"
+HEIGHT_FIELD = "height_m"
+FIELDS = (("id", QVariant.String), (HEIGHT_FIELD, QVariant.Double), ("sigma_m", QVariant.Double), ("source", QVariant.String))
+LABEL_EXPRESSION = "\"id\" || ': ' || format_number(\"height_m\", 2) || ' m'"
+
+
+def _style(layer):
+    symbol = QgsMarkerSymbol.createSimple({
+        "name": "cross2", "color": "255,0,0,255", "outline_color": "255,255,255,255",
+        "outline_width": "0.6", "size": "4.5",
+    })
+    layer.setRenderer(QgsSingleSymbolRenderer(symbol))
+    text = QgsTextFormat()
+    text.setSize(9)
+    text.setColor(QColor("#202020"))
+    buffer = QgsTextBufferSettings()
+    buffer.setEnabled(True)
+    buffer.setSize(1.2)
+    buffer.setColor(QColor(255, 255, 255, 230))
+    text.setBuffer(buffer)
+    labels = QgsPalLayerSettings()
+    labels.fieldName = LABEL_EXPRESSION
+    labels.isExpression = True
+    labels.setFormat(text)
+    labels.placement = QgsPalLayerSettings.OverPoint
+    labels.quadOffset = QgsPalLayerSettings.QuadrantAboveRight
+    labels.xOffset, labels.yOffset = 1.5, -1.5
+    layer.setLabeling(QgsVectorLayerSimpleLabeling(labels))
+    layer.setLabelsEnabled(True)
+
+
+def create_control_points_layer(crs):
+    """A new, empty, labelled control-point memory layer in ``crs``."""
+    layer = QgsVectorLayer(f"Point?crs={crs.authid() or 'EPSG:4326'}", CONTROL_POINTS_LAYER_NAME, "memory")
+    if not crs.authid():
+        layer.setCrs(crs)
+    layer.dataProvider().addAttributes([QgsField(name, kind) for name, kind in FIELDS])
+    layer.updateFields()
+    _style(layer)
+    return layer
+
+
+def control_points_layer(project=None, crs=None, create=True):
+    """The project's control-point layer, added (in ``crs``) when there is none yet."""
+    project = project or QgsProject.instance()
+    for layer in project.mapLayersByName(CONTROL_POINTS_LAYER_NAME):
+        if isinstance(layer, QgsVectorLayer) and all(layer.fields().indexOf(n) >= 0 for n, _ in FIELDS):
+            return layer
+    if not create:
+        return None
+    layer = create_control_points_layer(crs if crs is not None else project.crs())
+    project.addMapLayer(layer)
+    return layer
+
+
+def next_point_id(layer):
+    """``GCP<n>`` with n one more than the largest number already used."""
+    numbers = [0]
+    for feature in layer.getFeatures():
+        text = str(feature["id"] or "")
+        if text.upper().startswith("GCP") and text[3:].isdigit():
+            numbers.append(int(text[3:]))
+    return f"GCP{max(numbers) + 1}"
+
+
+def add_control_point(layer, point, point_crs, point_id, height_m, sigma_m, source, transform_context=None):
+    """Append one control point (``point`` in ``point_crs``) to ``layer``; returns the feature."""
+    transform_context = transform_context or QgsProject.instance().transformContext()
+    xy = QgsCoordinateTransform(point_crs, layer.crs(), transform_context).transform(QgsPointXY(point))
+    feature = QgsFeature(layer.fields())
+    feature.setGeometry(QgsGeometry.fromPointXY(xy))
+    feature["id"] = point_id
+    feature[HEIGHT_FIELD] = float(height_m)
+    feature["sigma_m"] = float(sigma_m)
+    feature["source"] = source
+    ok, added = layer.dataProvider().addFeatures([feature])
+    if not ok:
+        raise RuntimeError(f"could not add control point {point_id} to {layer.name()}")
+    layer.updateExtents()
+    layer.triggerRepaint()
+    return added[0]
+
+
+def sample_height(raster, point, point_crs, transform_context=None):
+    """The value of ``raster`` band 1 under ``point`` (in ``point_crs``), or None (off it / nodata)."""
+    transform_context = transform_context or QgsProject.instance().transformContext()
+    xy = QgsCoordinateTransform(point_crs, raster.crs(), transform_context).transform(QgsPointXY(point))
+    if not raster.extent().contains(xy):
+        return None
+    value, ok = raster.dataProvider().sample(xy, 1)
+    if not ok or value != value:  # NaN
+        return None
+    return float(value)
