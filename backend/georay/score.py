@@ -14,7 +14,7 @@ Metrics (one implementation each, used for single DSMs and for every tile):
 - **Alignment** (as the IARPA CORE3D ``align3d`` scorer): a 3-DoF translation t = (t_x, t_y, t_z),
   modelling the DSM as ``H(x) ≈ H*(x − t_xy) + t_z`` (t is the DSM's displacement from the
   reference: east, north, up). x/y are searched on the pixel lattice inside the bounded window
-  |t_x|, |t_y| ≤ maxt metres (a lattice of at most 21 × 21 steps, refined to 1 px around the
+  |t_x|, |t_y| ≤ maxt metres (a lattice of about 21 × 21 steps, refined to 1 px around the
   best, then a sub-pixel pattern search down to 1/16 px); for every candidate, t_z is the
   median of ``d(p) = H(p) − H*(p − t_xy)`` and the objective is J(t_xy) = mean |d(p) − t_z|,
   over a fixed random sample of predicted pixels (at most :data:`ALIGN_SAMPLE` on the lattice,
@@ -81,7 +81,8 @@ class Alignment:
     """A bounded 3-DoF translation of the DSM onto the reference.
 
     Attributes:
-        shift_px: (d_row, d_col) pixels; the DSM is sampled at (row + d_row, col + d_col).
+        shift_px: (d_row, d_col) pixels; DSM pixel (row, col) pairs with the reference at
+            (row − d_row, col − d_col). Rows grow southwards, so d_row = −t_y / pixel height.
         shift_m: (t_x, t_y) metres east/north: the DSM's horizontal displacement from the reference.
         tz_m: vertical offset t_z (metres) of the DSM above the reference after the shift.
         accepted: the acceptance guard's verdict.

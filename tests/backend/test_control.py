@@ -193,6 +193,17 @@ def test_geopackage_points_in_utm_are_read_like_gdal_reads_them(scene):
     dsm = write_raster(tmp / "dsm.tif", truth + plane(x, y))
     report = control_dsm(dsm, path, "height", tmp / "o.tif")
     assert report["mode"] == "affine" and report["rms_residual_m"] < 1e-3
+    if shutil.which("ogr2ogr"):  # a GeoPackage written by GDAL, reprojected to lon/lat, with envelopes
+        gdal_gpkg = str(tmp / "gdal.gpkg")
+        done = subprocess.run(["ogr2ogr", "-f", "GPKG", "-t_srs", "EPSG:4326", gdal_gpkg, path], capture_output=True,
+                              text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+        again = read_points(gdal_gpkg, "height")
+        assert "4326" in again.crs or "WGS 84" in again.crs
+        lon, lat = utm_to_lonlat(x[r, c], y[r, c], EPSG)
+        assert np.allclose(again.x, lon, atol=1e-9) and np.allclose(again.y, lat, atol=1e-9)
+        report = control_dsm(dsm, gdal_gpkg, "height", tmp / "o2.tif")
+        assert report["rms_residual_m"] < 1e-3
 
 
 def test_gcp_file_without_the_height_field_is_refused_and_writes_nothing(scene):
