@@ -3,15 +3,21 @@
 Stages (DESIGN.md §2, §4), all from the images and RPCs alone:
 
 1. open the views, check N = 2..6, that they overlap and that the area of interest lies in them;
-2. coarse height sweep over the RPC height range → the tile's height bracket
+2. coarse height sweep over the RPC height range on decimated reads → the height bracket
    (:func:`georay.matching.sweep_bracket`);
-3. relative pointing correction of each source view to the reference
-   (:func:`georay.matching.relative_pointing`): rays become consistent, while the common
-   pointing error stays the datum gauge that control points fix;
-4. windowed inference over the reference image with overlap-and-blend (linear ramps, no seams);
-5. rasterisation onto the UTM grid (:mod:`georay.rasterize`), vertical datum, GeoTIFFs.
+3. relative pointing correction of each source view to the reference, from tie points pooled
+   over sample windows spread across the area (:mod:`georay.matching`): rays become
+   consistent, while the common pointing error stays the datum gauge that control points fix;
+4. windowed inference: the reference area is cut into overlapping windows, each an
+   independent task (:func:`run_window`: read its crops, run the estimator, cut its rays at
+   the predicted heights and grid them onto the output UTM grid with linear blend weights);
+5. a :class:`BlockWriter` adds each window's weighted cells into 256 × 256 output blocks as
+   results arrive and writes every block to the GeoTIFFs as soon as all windows touching it are
+   in: no full-scene array is ever held, so memory does not grow with the area.
 
-The per-window estimator is pluggable: the GeoRay network (:class:`NetworkEstimator`) or the
+Tasks run in-process (default), on Dask threads, a Dask ``LocalCluster`` or an existing Dask
+cluster (``tcp://host:port``); failed tasks are retried, and a worker lost mid-run only delays
+the result. The per-window estimator is the GeoRay network (:class:`NetworkEstimator`) or the
 classical plane sweep (:class:`SweepEstimator`, a baseline for evaluation and tests).
 """
 
@@ -19,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,12 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from georay.errors import BadInput
-from georay.matching import relative_pointing, sweep_bracket
+from georay.rasterize import Grid, fill_small_gaps, fill_values, grid_for_bounds, splat_points
+from georay.rpc import RPCModel
 from georay.views import View, common_footprint, parse_aoi, reference_window_for
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = ROOT / "resources" / "models" / "georay_default.safetensors"
 MAX_VIEWS = 6
+BLOCK = 256
 
 
 @dataclass
@@ -54,6 +63,8 @@ class ReconstructJob:
     overlap_px: int = 48
     pointing_correction: bool = True
     estimator: str = "network"  # or "sweep" (classical baseline)
+    scheduler: str | None = None  # None: in-process; "threads", "local", "tcp://host:port"
+    workers: int | None = None
     extra_tags: dict = field(default_factory=dict)
 
 
@@ -71,7 +82,6 @@ class NetworkEstimator:
                            "default lives in resources/models/)")
         self.device = resolve_device(device)
         self.model, self.info = load_model(path, self.device)
-        self.path = path
         self.stride = self.model.stride
         self.fusion, self.datum = fusion, datum
         self.name = f"georay:{path.name}"
@@ -79,8 +89,8 @@ class NetworkEstimator:
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket):
         out = self.model.infer(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
                                fusion=self.fusion, datum=self.datum, device=self.device)
-        height = np.where(out["valid"] | (self.fusion == "mono-only"), out["height_m"], np.nan)
-        return height, out["sigma_m"].astype(np.float64), out["cols"], out["rows"]
+        keep = out["valid"] | (self.fusion == "mono-only")
+        return np.where(keep, out["height_m"], np.nan), out["sigma_m"].astype(np.float64)
 
 
 class SweepEstimator:
@@ -101,8 +111,7 @@ class SweepEstimator:
         from georay.matching import ncc_volume
 
         c0, r0, w, h = ref_window
-        lo, hi = bracket
-        heights = np.linspace(lo, hi, self.steps)
+        heights = np.linspace(bracket[0], bracket[1], self.steps)
         ref = ref_rpc.crop(c0, r0)
         score = np.zeros((self.steps, h, w))
         count = np.zeros((self.steps, h, w))
@@ -116,17 +125,32 @@ class SweepEstimator:
         kk = np.clip(k, 1, self.steps - 2)
         a, b, c = (np.take_along_axis(mean, (kk + d)[None], 0)[0] for d in (-1, 0, 1))
         den = a - 2 * b + c
-        frac = np.where(den < -1e-9, np.clip(0.5 * (a - c) / np.where(den < -1e-9, den, -1), -0.5, 0.5), 0.0)
+        safe = np.where(den < -1e-9, den, -1.0)
+        frac = np.where(den < -1e-9, np.clip(0.5 * (a - c) / safe, -0.5, 0.5), 0.0)
         step = heights[1] - heights[0]
         height = heights[kk] + frac * step
         peak = np.take_along_axis(mean, k[None], 0)[0]
         good = (peak > 0.3) & (k > 0) & (k < self.steps - 1)
         sigma = step / np.sqrt(np.maximum(-den, 1e-3))
-        cols, rows = np.meshgrid(c0 + np.arange(w) + 0.5, r0 + np.arange(h) + 0.5)
-        return np.where(good, height, np.nan), sigma, cols, rows
+        return np.where(good, height, np.nan), sigma
 
 
-# ----------------------------------------------------------------------------------- pipeline
+_ESTIMATORS: dict = {}
+
+
+def make_estimator(spec: dict):
+    """The estimator a task spec names, built once per process (workers reuse it)."""
+    key = json.dumps(spec, sort_keys=True)
+    if key not in _ESTIMATORS:
+        if spec["kind"] == "sweep":
+            _ESTIMATORS[key] = SweepEstimator()
+        else:
+            _ESTIMATORS[key] = NetworkEstimator(spec.get("model"), spec.get("device", "auto"),
+                                                spec.get("fusion"), spec.get("datum"))
+    return _ESTIMATORS[key]
+
+
+# ----------------------------------------------------------------------------------- windows
 
 def _tiles(length: int, tile: int, overlap: int, stride: int) -> tuple[list[int], int]:
     """Start offsets of overlapping tiles covering [0, length) (last tile flush with the end)."""
@@ -140,22 +164,20 @@ def _tiles(length: int, tile: int, overlap: int, stride: int) -> tuple[list[int]
 
 
 def _ramp(n: int, overlap: int) -> np.ndarray:
-    """Blend weights along one tile axis: linear ramps over the overlap, flat in the middle."""
+    """Blend weights along one window axis: linear ramps over the overlap, flat in the middle."""
     if overlap <= 0:
         return np.ones(n)
     i = np.arange(n) + 0.5
     return np.clip(np.minimum(i, n - i) / max(overlap, 1), 1e-3, 1.0)
 
 
-def source_window(ref_rpc, src_rpc, ref_window, bracket, margin_px: int = 16):
+def source_window(ref_rpc: RPCModel, src_rpc: RPCModel, ref_window, bracket, margin_px: int = 16):
     """Source pixel window covering every ray of the reference window through the bracket."""
     c0, r0, w, h = ref_window
     cols = np.array([c0, c0 + w, c0, c0 + w, c0 + w / 2, c0, c0 + w, c0 + w / 2, c0 + w / 2])
     rows = np.array([r0, r0, r0 + h, r0 + h, r0 + h / 2, r0 + h / 2, r0 + h / 2, r0, r0 + h])
-    lo, hi = bracket
-    hs = np.concatenate([np.full(cols.size, lo), np.full(cols.size, hi)])
-    cc, rr = np.concatenate([cols, cols]), np.concatenate([rows, rows])
-    lon, lat = ref_rpc.localize(cc, rr, hs)
+    hs = np.concatenate([np.full(cols.size, bracket[0]), np.full(cols.size, bracket[1])])
+    lon, lat = ref_rpc.localize(np.concatenate([cols, cols]), np.concatenate([rows, rows]), hs)
     qc, qr = src_rpc.project(lon, lat, hs)
     if not (np.all(np.isfinite(qc)) and np.all(np.isfinite(qr))):
         raise BadInput("a window's rays could not be traced into a source view (RPCs inconsistent?)")
@@ -163,17 +185,288 @@ def source_window(ref_rpc, src_rpc, ref_window, bracket, margin_px: int = 16):
             int(math.ceil(qc.max() - qc.min())) + 2 * margin_px, int(math.ceil(qr.max() - qr.min())) + 2 * margin_px)
 
 
-def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
-    """Run a reconstruction; writes ``job.out_dsm`` and ``job.out_sigma`` atomically.
+@dataclass
+class WindowTask:
+    """One inference window: everything a worker needs, and nothing it must share."""
 
-    Returns:
-        JSON-ready outputs: paths, grid, bracket, pointing corrections, timings, device.
+    index: int
+    ref_path: str
+    src_paths: list[str]
+    ref_rpc: RPCModel
+    src_rpcs: list[RPCModel]  # pointing-corrected
+    window: tuple[int, int, int, int]  # reference pixels (col0, row0, width, height)
+    bracket: tuple[float, float]
+    estimator: dict
+    grid: Grid
+    cells: tuple[int, int, int, int]  # output cells (row0, col0, rows, cols) this window may touch
+    overlap_px: int
+    torch_threads: int | None = None
+
+
+@dataclass
+class WindowResult:
+    """A window's contribution to the output: weighted sums over its cell box."""
+
+    index: int
+    cells: tuple[int, int, int, int]
+    h_w: np.ndarray  # Σ w·H, float64 [rows, cols]
+    s_w: np.ndarray  # Σ w·σ
+    w: np.ndarray  # Σ w
+    seconds: float
+
+
+def run_window(task: WindowTask) -> WindowResult:
+    """Read a window's crops, estimate heights, cut its rays and grid them (runs on a worker)."""
+    from georay.geo import lonlat_to_utm
+
+    t0 = time.monotonic()
+    if task.torch_threads:
+        import torch
+
+        torch.set_num_threads(task.torch_threads)
+    est = make_estimator(task.estimator)
+    ref = View(task.ref_path, task.ref_rpc, 0, 0)
+    c0, r0, w, h = task.window
+    wins = [source_window(task.ref_rpc, rpc, task.window, task.bracket) for rpc in task.src_rpcs]
+    size = (max(x[2] for x in wins), max(x[3] for x in wins))
+    wins = [(x[0] - (size[0] - x[2]) // 2, x[1] - (size[1] - x[3]) // 2, size[0], size[1]) for x in wins]
+    ref_img = ref.read(c0, r0, w, h)
+    src_imgs = [View(p, rpc, 0, 0).read(*x) for p, rpc, x in zip(task.src_paths, task.src_rpcs, wins)]
+    height, sigma = est(ref_img, src_imgs, task.ref_rpc, task.src_rpcs, task.window, wins, task.bracket)
+    stride = est.stride
+    oh, ow = height.shape
+    wgt = np.outer(_ramp(oh, task.overlap_px // stride), _ramp(ow, task.overlap_px // stride))
+    # every output cell should receive several rays: sub-rays take their pixel's height (nearest)
+    gsd = _gsd(task.ref_rpc, (c0 + w / 2, r0 + h / 2), 0.5 * (task.bracket[0] + task.bracket[1]), task.grid.epsg)
+    sub = max(2, int(math.ceil(2 * stride * gsd / task.grid.resolution_m)))
+    offs = (np.arange(sub) + 0.5) / sub
+    cols = (c0 + stride * (np.arange(ow)[:, None] + offs[None, :])).reshape(-1)
+    rows = (r0 + stride * (np.arange(oh)[:, None] + offs[None, :])).reshape(-1)
+    CC, RR = np.meshgrid(cols, rows)
+
+    def up(a):
+        return np.repeat(np.repeat(a, sub, 0), sub, 1)
+
+    H, S, W = up(height), up(sigma), up(wgt)
+    ok = np.isfinite(H) & np.isfinite(S)
+    lon, lat = task.ref_rpc.localize(CC[ok], RR[ok], H[ok])
+    x, y = lonlat_to_utm(lon, lat, task.grid.epsg)
+    gr0, gc0, nr, nc = task.cells
+    box = Grid(task.grid.epsg, task.grid.west_m + gc0 * task.grid.resolution_m,
+               task.grid.north_m - gr0 * task.grid.resolution_m, task.grid.resolution_m, nc, nr)
+    dsm, sig = splat_points(box, x, y, H[ok], S[ok])
+    _, wcell = splat_points(box, x, y, H[ok], W[ok])  # the blend weight of each cell's chosen ray
+    hit = np.isfinite(dsm)
+    dsm, sig = fill_small_gaps(dsm, sig, 3.0)
+    wcell = fill_values(np.nan_to_num(wcell, nan=0.0), hit, 3.0)
+    got = np.isfinite(dsm) & np.isfinite(sig) & np.isfinite(wcell) & (wcell > 0)
+    wv = np.where(got, wcell, 0.0).astype(np.float64)
+    return WindowResult(task.index, task.cells, np.where(got, dsm * wv, 0.0), np.where(got, sig * wv, 0.0), wv,
+                        time.monotonic() - t0)
+
+
+def _gsd(rpc: RPCModel, centre, h: float, epsg: int) -> float:
+    """Ground sample distance (m/px) of a view at a pixel and height."""
+    from georay.geo import lonlat_to_utm
+
+    c, r = centre
+    lon, lat = rpc.localize(np.array([c, c + 1, c]), np.array([r, r, r + 1]), np.full(3, h))
+    x, y = lonlat_to_utm(lon, lat, epsg)
+    return float(np.sqrt(abs((x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0]))))
+
+
+# ----------------------------------------------------------------------------------- writer
+
+class BlockWriter:
+    """Adds window results into output blocks and writes each block once all its windows are in.
+
+    Holds only the blocks some pending window still touches; with windows processed band by
+    band, that is a bounded strip whatever the scene size.
     """
-    from georay.geo import convert_heights, lonlat_to_utm, utm_epsg, utm_to_lonlat
-    from georay.io import write_geotiff
-    from georay.rasterize import fill_small_gaps, grid_for_bounds, splat_points
 
-    t_start = time.monotonic()
+    def __init__(self, dsm_ds, sigma_ds, grid: Grid, region, expected: dict, vertical_datum: str):
+        self.dsm_ds, self.sigma_ds = dsm_ds, sigma_ds
+        self.grid = grid
+        self.region = region
+        self.expected = dict(expected)  # block (bi, bj) -> windows still to come
+        self.acc: dict = {}
+        self.datum = vertical_datum
+        self.valid = 0
+        self.inside = 0
+        self.peak_blocks = 0
+        self.written: set = set()
+
+    def _block_slice(self, bi, bj):
+        r0, c0 = bi * BLOCK, bj * BLOCK
+        return r0, c0, min(BLOCK, self.grid.height - r0), min(BLOCK, self.grid.width - c0)
+
+    def add(self, res: WindowResult, blocks: list) -> None:
+        gr0, gc0, nr, nc = res.cells
+        for bi, bj in blocks:
+            r0, c0, h, w = self._block_slice(bi, bj)
+            acc = self.acc.get((bi, bj))
+            if acc is None:
+                acc = self.acc[(bi, bj)] = np.zeros((3, h, w))
+            # overlap of the window's cell box with the block
+            a0, a1 = max(r0, gr0), min(r0 + h, gr0 + nr)
+            b0, b1 = max(c0, gc0), min(c0 + w, gc0 + nc)
+            if a0 < a1 and b0 < b1:
+                src = (slice(a0 - gr0, a1 - gr0), slice(b0 - gc0, b1 - gc0))
+                dst = (slice(a0 - r0, a1 - r0), slice(b0 - c0, b1 - c0))
+                acc[0][dst] += res.h_w[src]
+                acc[1][dst] += res.s_w[src]
+                acc[2][dst] += res.w[src]
+            self.expected[(bi, bj)] -= 1
+            self.peak_blocks = max(self.peak_blocks, len(self.acc))
+            if self.expected[(bi, bj)] == 0:
+                self._flush(bi, bj)
+
+    def _flush(self, bi, bj) -> None:
+        import shapely
+        from rasterio.windows import Window
+
+        from georay.geo import convert_heights, utm_to_lonlat
+
+        r0, c0, h, w = self._block_slice(bi, bj)
+        acc = self.acc.pop((bi, bj), None)
+        if acc is None:
+            acc = np.zeros((3, h, w))
+        x = self.grid.west_m + (c0 + np.arange(w) + 0.5) * self.grid.resolution_m
+        y = self.grid.north_m - (r0 + np.arange(h) + 0.5) * self.grid.resolution_m
+        gx, gy = np.meshgrid(x, y)
+        glon, glat = utm_to_lonlat(gx, gy, self.grid.epsg)
+        inside = shapely.contains_xy(self.region, glon, glat)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dsm = np.where(inside & (acc[2] > 0), acc[0] / acc[2], np.nan)
+            sig = np.where(inside & (acc[2] > 0), acc[1] / acc[2], np.nan)
+        if self.datum == "egm96":
+            ok = np.isfinite(dsm)
+            if ok.any():
+                dsm[ok] = convert_heights(glon[ok], glat[ok], dsm[ok], "ellipsoid", "egm96")
+        self.valid += int(np.isfinite(dsm).sum())
+        self.inside += int(inside.sum())
+        win = Window(c0, r0, w, h)
+        self.dsm_ds.write(np.where(np.isfinite(dsm), dsm, -9999.0).astype(np.float32)[None], window=win)
+        self.sigma_ds.write(np.where(np.isfinite(sig), sig, -9999.0).astype(np.float32)[None], window=win)
+        self.written.add((bi, bj))
+
+    def close(self) -> None:
+        """Write every block no window touched (nodata) and any block still open."""
+        nb_r = math.ceil(self.grid.height / BLOCK)
+        nb_c = math.ceil(self.grid.width / BLOCK)
+        for bi in range(nb_r):
+            for bj in range(nb_c):
+                if (bi, bj) not in self.written:
+                    self._flush(bi, bj)
+
+
+# ----------------------------------------------------------------------------------- scheduling
+
+def _client(scheduler: str, workers: int | None):
+    """A Dask distributed client for ``threads``, ``local`` or a scheduler address."""
+    from distributed import Client, LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    if scheduler == "threads":
+        return Client(LocalCluster(processes=False, n_workers=1, threads_per_worker=n, dashboard_address=None))
+    if scheduler == "local":
+        return Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None))
+    if scheduler.startswith(("tcp://", "tls://", "ucx://")):
+        try:
+            return Client(scheduler, timeout="20s")
+        except OSError as exc:
+            raise BadInput(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+    raise BadInput(f"--scheduler {scheduler!r}: choose local, threads or a scheduler address tcp://HOST:PORT")
+
+
+def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, scheduler: str | None,
+            workers: int | None, reporter, start: float = 0.1, end: float = 0.95) -> dict:
+    """Run the window tasks and feed their results to the writer as they arrive."""
+    total = len(tasks)
+    stats = {"windows": total, "window_seconds": [], "scheduler": scheduler or "in-process"}
+    if not scheduler:
+        for i, task in enumerate(tasks):
+            res = run_window(task)
+            writer.add(res, blocks[res.index])
+            stats["window_seconds"].append(res.seconds)
+            reporter.progress(start + (end - start) * (i + 1) / total, f"inference {i + 1}/{total}")
+        return stats
+    from distributed import as_completed
+
+    client = _client(scheduler, workers)
+    try:
+        n_workers = max(1, len(client.scheduler_info()["workers"]))
+        stats["workers"] = n_workers
+        reporter.log(f"Dask scheduler {client.scheduler.address} with {n_workers} worker(s)")
+        queue = list(tasks)
+        in_flight = as_completed()
+        for _ in range(min(len(queue), 2 * n_workers)):
+            in_flight.add(client.submit(run_window, queue.pop(0), retries=3, pure=False))
+        done = 0
+        for fut in in_flight:
+            res = fut.result()
+            fut.release()
+            writer.add(res, blocks[res.index])
+            stats["window_seconds"].append(res.seconds)
+            done += 1
+            reporter.progress(start + (end - start) * done / total, f"inference {done}/{total}")
+            if queue:
+                in_flight.add(client.submit(run_window, queue.pop(0), retries=3, pure=False))
+    finally:
+        cluster = getattr(client, "cluster", None)
+        client.close()
+        if cluster is not None and scheduler in ("threads", "local"):
+            cluster.close()
+    return stats
+
+
+# ----------------------------------------------------------------------------------- pipeline
+
+def _pointing_windows(window, size: int = 768, n: int = 3):
+    """Up to n × n sample windows of ``size`` px spread over the reference window."""
+    c0, r0, w, h = window
+    if w <= 2 * size and h <= 2 * size:
+        return [window]
+    cs = np.linspace(c0, c0 + max(w - size, 0), n).astype(int)
+    rs = np.linspace(r0, r0 + max(h - size, 0), n).astype(int)
+    return [(int(c), int(r), min(size, w), min(size, h)) for r in rs for c in cs]
+
+
+def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter) -> tuple[list[RPCModel], list]:
+    """Each source RPC corrected to the reference, ties pooled over sample windows."""
+    from georay.matching import Ties, fit_pointing, match_ties, sweep_bracket
+
+    samples = _pointing_windows(window)
+    ties = [[] for _ in srcs]
+    for sw in samples:
+        ref_img = ref.read(*sw)
+        ref_crop = ref.rpc.crop(sw[0], sw[1])
+        wins = [source_window(ref.rpc, s.rpc, sw, bracket, margin_px=8) for s in srcs]
+        imgs = [s.read(*x) for s, x in zip(srcs, wins)]
+        crops = [s.rpc.crop(x[0], x[1]) for s, x in zip(srcs, wins)]
+        try:
+            local = sweep_bracket(ref_img, ref_crop, imgs, crops, within=bracket)
+        except BadInput:
+            continue  # a featureless sample window (water, cloud): the others carry the fit
+        for i, (img, crop, x) in enumerate(zip(imgs, crops, wins)):
+            t = match_ties(ref_img, ref_crop, img, crop, local)
+            ties[i].append(t.shifted((sw[0], sw[1]), (x[0], x[1])))
+    corrected, report = [], []
+    for s, tl in zip(srcs, ties):
+        if not tl:
+            raise BadInput(f"no tie points between the reference and {Path(s.path).name}: do the views show the "
+                           "same area, without clouds?")
+        res = fit_pointing(ref.rpc, s.rpc, Ties.concat(tl))
+        corrected.append(s.rpc.with_bias(res.bias))
+        report.append({"view": Path(s.path).name, "bias": res.bias.to_dict(), "ties": res.n_ties,
+                       "inliers": res.n_inliers, "rms_before_px": res.rms_before_px, "rms_after_px": res.rms_after_px})
+        reporter.log(f"pointing {Path(s.path).name}: {res.n_inliers}/{res.n_ties} ties, epipolar residual "
+                     f"{res.rms_before_px:.2f} -> {res.rms_after_px:.2f} px (bias {res.bias.a_col_px:+.2f}, "
+                     f"{res.bias.a_row_px:+.2f} px)")
+    return corrected, report
+
+
+def _check_job(job: ReconstructJob) -> None:
     n = len(job.images)
     if n < 2:
         raise BadInput(f"Reconstruct needs at least two views of the same area; got {n}")
@@ -188,20 +481,38 @@ def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
             raise BadInput(f"output folder {Path(out).parent} does not exist: create it or choose another path")
     if Path(job.out_dsm).resolve() == Path(job.out_sigma).resolve():
         raise BadInput("--out-dsm and --out-sigma must be two different files")
-    aoi = parse_aoi(job.aoi, job.aoi_file)
+    if job.window_px < 32 or job.overlap_px < 0 or job.overlap_px >= job.window_px // 2:
+        raise BadInput(f"--window {job.window_px} / --overlap {job.overlap_px}: need window ≥ 32 and "
+                       "0 ≤ overlap < window / 2")
 
+
+def reconstruct(job: ReconstructJob, reporter) -> dict:
+    """Run a reconstruction; writes ``job.out_dsm`` and ``job.out_sigma`` atomically.
+
+    Returns:
+        JSON-ready outputs: paths, grid, bracket, pointing corrections, timings, device.
+    """
+    import rasterio
+    from shapely.geometry import box
+
+    from georay.geo import lonlat_to_utm, utm_epsg
+    from georay.io import atomic_output, geotiff_profile
+    from georay.matching import sweep_bracket
+
+    t_start = time.monotonic()
+    _check_job(job)
+    aoi = parse_aoi(job.aoi, job.aoi_file)
     views = [View.open(p) for p in job.images]
     reporter.progress(0.01, "opening views")
     ref = views[job.reference_view]
     srcs = [v for i, v in enumerate(views) if i != job.reference_view]
-    if estimator is None:
-        if job.estimator == "sweep":
-            estimator = SweepEstimator()
-        else:
-            estimator = NetworkEstimator(job.model, job.device, job.fusion, job.datum)
+    spec = {"kind": job.estimator, "model": job.model, "device": job.device, "fusion": job.fusion, "datum": job.datum}
+    if job.estimator not in ("network", "sweep"):
+        raise BadInput(f"--estimator {job.estimator!r}: choose network or sweep")
+    estimator = make_estimator(spec)  # fails early (and once) on a bad model file
     reporter.log(f"estimator {estimator.name} on {estimator.device}")
 
-    # coarse sweep over the whole views (decimated reads) → the height bracket
+    # 2. coarse sweep over the whole views (decimated reads) → the height bracket
     reporter.progress(0.03, "height sweep")
     factor = max(1, int(max(ref.width, ref.height) // 512))
     sweep = sweep_bracket(ref.read_decimated(factor), ref.rpc.scaled(1.0 / factor),
@@ -210,117 +521,57 @@ def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
     reporter.log(f"height bracket {sweep.lo_m:.1f} .. {sweep.hi_m:.1f} m (RPC frame; RPC offset "
                  f"{ref.rpc.h_off:.1f} m), {100 * sweep.confident_fraction:.0f} % of the coarse sweep confident")
 
-    # overlap and area of interest, at the terrain height the sweep found
-    h_mid = sweep.median_m
-    common = common_footprint(views, h_mid)
+    # 1. overlap and area of interest, at the terrain height the sweep found
+    common = common_footprint(views, sweep.median_m)
+    region = common
     if aoi is not None:
-        from shapely.geometry import box
-
         region = box(*aoi).intersection(common)
-        if region.is_empty or region.area < 1e-14:
+        if region.is_empty or region.area < 1e-14 or region.geom_type != "Polygon":
             raise BadInput(f"--aoi {aoi} lies outside the area all views see: choose an area inside their "
                            "common footprint (see 'georay geometry --out-geojson')")
-    else:
-        region = common
     window = reference_window_for(ref, region, sweep.lo_m, sweep.hi_m)
-    c0, r0, w, h = window
-    ref_img = ref.read(c0, r0, w, h)
-    ref_crop = ref.rpc.crop(c0, r0)
-    src_wins = [source_window(ref.rpc, s.rpc, window, bracket, margin_px=8) for s in srcs]
-    src_full = [s.read(*sw) for s, sw in zip(srcs, src_wins)]
-    src_crop_rpcs = [s.rpc.crop(sw[0], sw[1]) for s, sw in zip(srcs, src_wins)]
-    # the sweep's height map, in this window's pixels, seeds the tie points
-    sweep_local = sweep_bracket(ref_img, ref_crop, src_full, src_crop_rpcs) if job.pointing_correction else None
 
-    # relative pointing correction of each source view
-    corrected = []
+    # 3. relative pointing correction
     pointing = []
-    for s, sw, img, crop in zip(srcs, src_wins, src_full, src_crop_rpcs):
-        if job.pointing_correction:
-            reporter.progress(0.06, "pointing correction")
-            res = relative_pointing(ref_img, ref_crop, img, crop, sweep_local)
-            # the bias was estimated on crops: move its centre back to full-image pixels
-            b = res.bias
-            from georay.rpc import ImageBias
+    corrected = [s.rpc for s in srcs]
+    if job.pointing_correction:
+        reporter.progress(0.06, "pointing correction")
+        corrected, pointing = _correct_pointing(ref, srcs, window, bracket, reporter)
 
-            full_bias = ImageBias(b.a_col_px, b.a_row_px, b.A, (b.centre[0] + sw[0], b.centre[1] + sw[1]))
-            corrected.append(s.rpc.with_bias(full_bias))
-            pointing.append({"view": Path(s.path).name, "bias": full_bias.to_dict(), "ties": res.n_ties,
-                             "inliers": res.n_inliers, "rms_before_px": res.rms_before_px,
-                             "rms_after_px": res.rms_after_px})
-            reporter.log(f"pointing {Path(s.path).name}: {res.n_inliers}/{res.n_ties} ties, epipolar residual "
-                         f"{res.rms_before_px:.2f} -> {res.rms_after_px:.2f} px (bias {b.a_col_px:+.2f}, "
-                         f"{b.a_row_px:+.2f} px)")
-        else:
-            corrected.append(s.rpc)
-
-    # windowed inference with overlap-and-blend on the estimator's output grid
-    stride = estimator.stride
-    gh, gw = h // stride, w // stride
-    acc_h = np.zeros((gh, gw))
-    acc_s = np.zeros((gh, gw))
-    acc_w = np.zeros((gh, gw))
-    rows0, th = _tiles(h, job.window_px, job.overlap_px, stride)
-    cols0, tw = _tiles(w, job.window_px, job.overlap_px, stride)
-    total = len(rows0) * len(cols0)
-    done = 0
-    for tr in rows0:
-        for tc in cols0:
-            twin = (c0 + tc, r0 + tr, tw, th)
-            wins = [source_window(ref.rpc, rpc, twin, bracket) for rpc in corrected]
-            size = (max(x[2] for x in wins), max(x[3] for x in wins))
-            wins = [(x[0] - (size[0] - x[2]) // 2, x[1] - (size[1] - x[3]) // 2, size[0], size[1]) for x in wins]
-            timg = ref_img[tr:tr + th, tc:tc + tw]
-            simgs = [s.read(*x) for s, x in zip(srcs, wins)]
-            height, sigma, _, _ = estimator(timg, simgs, ref.rpc, corrected, twin, wins, bracket)
-            oh, ow = height.shape
-            wgt = np.outer(_ramp(oh, job.overlap_px // stride), _ramp(ow, job.overlap_px // stride))
-            ok = np.isfinite(height) & np.isfinite(sigma)
-            sl = (slice(tr // stride, tr // stride + oh), slice(tc // stride, tc // stride + ow))
-            acc_h[sl] += np.where(ok, height * wgt, 0)
-            acc_s[sl] += np.where(ok, sigma * wgt, 0)
-            acc_w[sl] += np.where(ok, wgt, 0)
-            done += 1
-            reporter.progress(0.08 + 0.8 * done / total, f"inference {done}/{total}")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        H = np.where(acc_w > 0, acc_h / acc_w, np.nan)
-        S = np.where(acc_w > 0, acc_s / acc_w, np.nan)
-
-    # rasterise onto the UTM grid of the area of interest
-    reporter.progress(0.9, "rasterising")
+    # the output grid: UTM zone of the area's centre, north-up, the reference GSD by default
     epsg = utm_epsg(region.centroid.x, region.centroid.y)
     ring = np.asarray(region.exterior.coords)
     rx, ry = lonlat_to_utm(ring[:, 0], ring[:, 1], epsg)
-    gsd = _reference_gsd(ref, epsg, (c0 + w / 2, r0 + h / 2), float(np.nanmedian(H)) if np.isfinite(H).any() else h_mid)
+    c0, r0, w, h = window
+    gsd = _gsd(ref.rpc, (c0 + w / 2, r0 + h / 2), sweep.median_m, epsg)
     res_m = float(job.resolution_m) if job.resolution_m else round(gsd, 2)
     grid = grid_for_bounds(epsg, rx.min(), ry.min(), rx.max(), ry.max(), res_m)
-    cols = c0 + stride * (np.arange(gw) + 0.5)
-    rows = r0 + stride * (np.arange(gh) + 0.5)
-    sub = max(2, int(math.ceil(2 * stride * gsd / res_m)))
-    offs = (np.arange(sub) + 0.5) / sub - 0.5
-    C = (cols[:, None] + stride * offs[None, :]).reshape(-1)
-    R = (rows[:, None] + stride * offs[None, :]).reshape(-1)
-    CC, RR = np.meshgrid(C, R)
-    HH = np.repeat(np.repeat(H, sub, 0), sub, 1)
-    SS = np.repeat(np.repeat(S, sub, 0), sub, 1)
-    ok = np.isfinite(HH)
-    lon, lat = ref.rpc.localize(CC[ok], RR[ok], HH[ok])
-    x, y = lonlat_to_utm(lon, lat, epsg)
-    dsm, sig = splat_points(grid, x, y, HH[ok], SS[ok])
-    dsm, sig = fill_small_gaps(dsm, sig, 3.0)
-    # keep only the requested area (the splat may reach beyond it at the edges)
-    gx, gy = grid.centres()
-    glon, glat = utm_to_lonlat(gx, gy, epsg)
-    import shapely
 
-    inside = shapely.contains_xy(region, glon, glat)
-    dsm = np.where(inside, dsm, np.nan)
-    sig = np.where(inside, sig, np.nan)
-    if job.vertical_datum == "egm96":
-        ok = np.isfinite(dsm)
-        dsm[ok] = convert_heights(glon[ok], glat[ok], dsm[ok], "ellipsoid", "egm96")
+    # 4. windows as tasks, band by band so the writer's open blocks stay a bounded strip
+    stride = estimator.stride
+    rows0, th = _tiles(h, job.window_px, job.overlap_px, stride)
+    cols0, tw = _tiles(w, job.window_px, job.overlap_px, stride)
+    band = max(1, 2048 // max(tw - job.overlap_px, 1))
+    order = [(tr, tc) for b in range(0, len(cols0), band) for tr in rows0 for tc in cols0[b:b + band]]
+    tasks, blocks_of = [], {}
+    expected: dict = {}
+    threads = 1 if job.scheduler == "local" else None
+    for tr, tc in order:
+        twin = (c0 + tc, r0 + tr, tw, th)
+        cells = _cells_of(ref.rpc, twin, bracket, grid)
+        if cells is None:
+            continue
+        tasks.append(WindowTask(len(tasks), ref.path, [s.path for s in srcs], ref.rpc, corrected, twin, bracket,
+                                spec, grid, cells, job.overlap_px, threads))
+        bl = _blocks_of(cells)
+        blocks_of[len(tasks) - 1] = bl
+        for b in bl:
+            expected[b] = expected.get(b, 0) + 1
+    if not tasks:
+        raise BadInput("the area of interest does not reach any reference pixel")
+    reporter.log(f"{len(tasks)} windows of {tw} x {th} px onto a {grid.width} x {grid.height} grid "
+                 f"at {res_m:g} m (EPSG:{epsg})")
 
-    coverage = float(np.isfinite(dsm).sum() / max(inside.sum(), 1))
     tags = {
         "GEORAY_MODEL": estimator.name, "GEORAY_VIEWS": ",".join(Path(p).name for p in job.images),
         "GEORAY_REFERENCE_VIEW": Path(ref.path).name, "VERTICAL_DATUM": job.vertical_datum,
@@ -328,29 +579,67 @@ def reconstruct(job: ReconstructJob, reporter, estimator=None) -> dict:
         "GEORAY_POINTING": json.dumps(pointing), "GEORAY_JOB": json.dumps(asdict(job)), "UNITS": "metre",
         **job.extra_tags,
     }
-    reporter.progress(0.95, "writing")
-    write_geotiff(job.out_dsm, dsm, grid.crs, grid.transform, tags={**tags, "GEORAY_PRODUCT": "DSM"},
-                  band_descriptions=["height"], units="metre")
-    try:
-        write_geotiff(job.out_sigma, sig, grid.crs, grid.transform, tags={**tags, "GEORAY_PRODUCT": "SIGMA"},
-                      band_descriptions=["sigma"], units="metre")
-    except BaseException:
-        Path(job.out_dsm).unlink(missing_ok=True)  # never one output without the other
-        raise
+    profile = geotiff_profile(grid.width, grid.height, grid.crs, grid.transform)
+    profile.update(tiled=True, blockxsize=BLOCK, blockysize=BLOCK)
+    with atomic_output(job.out_dsm) as tdsm, atomic_output(job.out_sigma) as tsig:
+        with rasterio.open(tdsm, "w", **profile) as dsm_ds, rasterio.open(tsig, "w", **profile) as sig_ds:
+            writer = BlockWriter(dsm_ds, sig_ds, grid, region, expected, job.vertical_datum)
+            stats = execute(tasks, blocks_of, writer, job.scheduler, job.workers, reporter)
+            writer.close()
+            reporter.progress(0.96, "overviews")
+            for ds, product, name in ((dsm_ds, "DSM", "height"), (sig_ds, "SIGMA", "sigma")):
+                ds.update_tags(**{k: str(v) for k, v in tags.items()}, GEORAY_PRODUCT=product)
+                ds.set_band_description(1, name)
+                ds.set_band_unit(1, "metre")
+        for path in (tdsm, tsig):
+            _build_overviews(path)
     reporter.progress(1.0, "done")
+    secs = stats.pop("window_seconds")
     return {
         "dsm": str(job.out_dsm), "sigma": str(job.out_sigma), "epsg": epsg, "resolution_m": res_m,
-        "width": grid.width, "height": grid.height, "coverage": coverage,
+        "width": grid.width, "height": grid.height, "coverage": writer.valid / max(writer.inside, 1),
         "bracket_m": [sweep.lo_m, sweep.hi_m], "pointing": pointing, "estimator": estimator.name,
         "device": str(estimator.device), "seconds": time.monotonic() - t_start,
-        "reference_window": list(window), "vertical_datum": job.vertical_datum,
+        "window_seconds_median": float(np.median(secs)), "peak_open_blocks": writer.peak_blocks,
+        "reference_window": list(window), "vertical_datum": job.vertical_datum, **stats,
     }
 
 
-def _reference_gsd(ref: View, epsg: int, centre, h: float) -> float:
+def _cells_of(rpc: RPCModel, window, bracket, grid: Grid):
+    """Output cell box (row0, col0, rows, cols) a reference window's rays can reach, or None."""
     from georay.geo import lonlat_to_utm
 
-    c, r = centre
-    lon, lat = ref.rpc.localize(np.array([c, c + 1, c]), np.array([r, r, r + 1]), np.full(3, h))
-    x, y = lonlat_to_utm(lon, lat, epsg)
-    return float(np.sqrt(abs((x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0]))))
+    c0, r0, w, h = window
+    cols = np.array([c0, c0 + w, c0, c0 + w, c0 + w / 2, c0 + w / 2, c0, c0 + w])
+    rows = np.array([r0, r0, r0 + h, r0 + h, r0, r0 + h, r0 + h / 2, r0 + h / 2])
+    hs = np.concatenate([np.full(8, bracket[0]), np.full(8, bracket[1])])
+    lon, lat = rpc.localize(np.concatenate([cols, cols]), np.concatenate([rows, rows]), hs)
+    x, y = lonlat_to_utm(lon, lat, grid.epsg)
+    rr, cc = grid.cell_of(x, y)
+    a0, a1 = max(0, int(rr.min()) - 3), min(grid.height, int(rr.max()) + 4)
+    b0, b1 = max(0, int(cc.min()) - 3), min(grid.width, int(cc.max()) + 4)
+    if a0 >= a1 or b0 >= b1:
+        return None
+    return (a0, b0, a1 - a0, b1 - b0)
+
+
+def _blocks_of(cells) -> list[tuple[int, int]]:
+    r0, c0, nr, nc = cells
+    return [(bi, bj) for bi in range(r0 // BLOCK, (r0 + nr - 1) // BLOCK + 1)
+            for bj in range(c0 // BLOCK, (c0 + nc - 1) // BLOCK + 1)]
+
+
+def _build_overviews(path) -> None:
+    import rasterio
+    from rasterio.enums import Resampling
+
+    with rasterio.open(path, "r+") as ds:
+        factors = []
+        f = 2
+        while min(ds.width, ds.height) // f >= 128:
+            factors.append(f)
+            f *= 2
+        if factors:
+            ds.build_overviews(factors, Resampling.average)
+            ds.update_tags(ns="rio_overview", resampling="average")
+

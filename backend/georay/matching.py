@@ -136,7 +136,8 @@ def _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, parallax_step_px, 
 
 
 def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray], srcs: list[RPCModel],
-                  coarse_px: int = 128, margin_m: float | None = None, patch: int = 7) -> SweepResult:
+                  coarse_px: int = 128, margin_m: float | None = None, patch: int = 7,
+                  within: tuple[float, float] | None = None) -> SweepResult:
     """Height bracket of a tile from its images and RPCs alone.
 
     Stage 1 sweeps the whole RPC height range (h_off ± h_scale of the reference) with the images
@@ -149,8 +150,12 @@ def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray]
     size = max(ref_img.shape)
     factor1 = max(1, int(round(size / coarse_px)))
     lo, hi = ref.h_off - ref.h_scale, ref.h_off + ref.h_scale
+    factors = (factor1, max(1, factor1 // 2))
+    if within is not None:  # a known bracket: one finer pass inside it (local height maps)
+        lo, hi = within
+        factors = (max(1, factor1 // 2),)
     result = None
-    for factor in (factor1, max(1, factor1 // 2)):
+    for factor in factors:
         heights, best, confident, step = _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, 0.5, patch)
         if confident.mean() < 0.15:  # random texture reaches a few per cent by chance
             raise BadInput(
@@ -191,40 +196,58 @@ def _tie_candidates(img: np.ndarray, n: int, border: int) -> tuple[np.ndarray, n
     return X[keep] + 0.5, Y[keep] + 0.5
 
 
-def relative_pointing(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPCModel,
-                      sweep: SweepResult, grid: int = 20, patch: int = 15, search_px: int = 6) -> PointingResult:
-    """Image-space bias of ``src`` relative to ``ref`` (constant + linear, across the epipolar lines).
+@dataclass
+class Ties:
+    """Tie points: reference pixels (ref_c, ref_r), their matches (q_c, q_r) in the source, and
+    the sweep height used to match them (metres); all [n], GDAL pixel coordinates."""
+
+    ref_c: np.ndarray
+    ref_r: np.ndarray
+    q_c: np.ndarray
+    q_r: np.ndarray
+    h: np.ndarray
+
+    def shifted(self, ref_offset: tuple[float, float], src_offset: tuple[float, float]) -> Ties:
+        """The same ties in other pixel frames (e.g. from crops to full images)."""
+        return Ties(self.ref_c + ref_offset[0], self.ref_r + ref_offset[1], self.q_c + src_offset[0],
+                    self.q_r + src_offset[1], self.h)
+
+    @staticmethod
+    def concat(items: list[Ties]) -> Ties:
+        return Ties(*(np.concatenate([getattr(t, f) for t in items]) for f in ("ref_c", "ref_r", "q_c", "q_r", "h")))
+
+
+def match_ties(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPCModel, sweep: SweepResult,
+               grid: int = 20, patch: int = 15, search_px: int = 6) -> Ties:
+    """Tie points between two images, matched in the reference geometry.
+
+    Around each well-textured reference point the source is resampled onto the reference
+    pixels at the point's sweep height (so rotation, scale and the bulk of the parallax are
+    removed), the best NCC offset is searched within ``search_px`` and refined to sub-pixel.
 
     Args:
-        ref_img, src_img: full images (or crops matching their RPCs), float.
-        sweep: the coarse sweep of the tile; each tie is matched at its own sweep height.
+        ref_img, src_img: images (or crops matching their RPCs), float.
+        sweep: a sweep of this reference image; each tie is matched at its own sweep height.
         grid: tie points per side before texture selection.
         patch: correlation window side, px; search_px: search radius in the reference geometry.
-
-    Returns:
-        :class:`PointingResult` whose ``bias`` turns ``src`` into ``src.with_bias(bias)``, the
-        model whose epipolar curves pass through the matched points.
     """
+    from numpy.lib.stride_tricks import sliding_window_view
+
     half = patch // 2
     pc, pr = _tie_candidates(ref_img, grid, half + search_px + 2)
     offs = np.arange(-half, half + 1)
     search = np.arange(-search_px, search_px + 1)
-    matched_c, matched_r, ref_c, ref_r, scores = [], [], [], [], []
-    tie_heights = sweep.height_at(pc, pr)
-    used_h = []
-    for c0, r0, height_m in zip(pc, pr, tie_heights):
-        oc, orr = np.meshgrid(offs, offs)
+    oc, orr = np.meshgrid(offs, offs)
+    span = np.arange(-half - search_px, half + search_px + 1)
+    sc, sr = np.meshgrid(span, span)
+    out = {k: [] for k in ("ref_c", "ref_r", "q_c", "q_r", "h")}
+    for c0, r0, height_m in zip(pc, pr, sweep.height_at(pc, pr)):
         rpatch = sample(ref_img, c0 + oc, r0 + orr)
-        # source resampled onto the reference geometry around the tie, at the sweep height
-        sc, sr = np.meshgrid(np.arange(-half - search_px, half + search_px + 1),
-                             np.arange(-half - search_px, half + search_px + 1))
         lon, lat = ref.localize(c0 + sc, r0 + sr, np.full(sc.shape, height_m))
         qc, qr = src.project(lon, lat, np.full(sc.shape, height_m))
         warped = sample(src_img, qc, qr)
         if not np.isfinite(warped).all() or not np.isfinite(rpatch).all():
             continue
-        from numpy.lib.stride_tricks import sliding_window_view
-
         win = sliding_window_view(warped, (patch, patch))  # [2s+1, 2s+1, p, p]
         a = rpatch - rpatch.mean()
         b = win - win.mean(axis=(-1, -2), keepdims=True)
@@ -232,27 +255,34 @@ def relative_pointing(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, s
         i, j = np.unravel_index(np.argmax(ncc), ncc.shape)
         if ncc[i, j] < 0.7 or i in (0, ncc.shape[0] - 1) or j in (0, ncc.shape[1] - 1):
             continue
-        di = _parabola(ncc[i - 1, j], ncc[i, j], ncc[i + 1, j])
-        dj = _parabola(ncc[i, j - 1], ncc[i, j], ncc[i, j + 1])
-        dr, dc = search[i] + di, search[j] + dj
+        dr = search[i] + _parabola(ncc[i - 1, j], ncc[i, j], ncc[i + 1, j])
+        dc = search[j] + _parabola(ncc[i, j - 1], ncc[i, j], ncc[i, j + 1])
         lon, lat = ref.localize(c0 + dc, r0 + dr, height_m)
         mc, mr = src.project(lon, lat, height_m)
-        matched_c.append(float(mc))
-        matched_r.append(float(mr))
-        ref_c.append(c0)
-        ref_r.append(r0)
-        used_h.append(height_m)
-        scores.append(float(ncc[i, j]))
-    n = len(matched_c)
+        for key, value in (("ref_c", c0), ("ref_r", r0), ("q_c", mc), ("q_r", mr), ("h", height_m)):
+            out[key].append(float(value))
+    return Ties(**{k: np.array(v, dtype=np.float64) for k, v in out.items()})
+
+
+def fit_pointing(ref: RPCModel, src: RPCModel, ties: Ties) -> PointingResult:
+    """Robust constant + linear bias of ``src`` across its epipolar curves, from tie points.
+
+    Each tie's epipolar residual is its distance to the closest point of the source epipolar
+    curve of its reference pixel (Gauss-Newton in h). Only the component across the curves is
+    observable; the part along them is a height change (the datum gauge) and stays zero.
+
+    Returns:
+        :class:`PointingResult` whose ``bias`` turns ``src`` into ``src.with_bias(bias)``.
+    """
+    n = len(ties.ref_c)
     if n < 6:
         raise BadInput(
             f"only {n} tie points matched between the views: the images may not overlap, may be too different "
             "(season, clouds), or the RPCs may be off by more than the search range"
         )
-    ref_c, ref_r = np.array(ref_c), np.array(ref_r)
-    q = np.stack([matched_c, matched_r], axis=1)
-    # epipolar residual: closest point of the source epipolar curve to each match (Gauss-Newton in h)
-    h = np.array(used_h)
+    ref_c, ref_r = ties.ref_c, ties.ref_r
+    q = np.stack([ties.q_c, ties.q_r], axis=1)
+    h = ties.h.copy()
     for _ in range(5):
         lon, lat = ref.localize(ref_c, ref_r, h)
         pred = np.stack(src.project(lon, lat, h), axis=1)
@@ -284,6 +314,12 @@ def relative_pointing(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, s
     after = d - X @ coef
     return PointingResult(bias, n, int(inl.sum()), float(np.sqrt(np.mean(d[inl] ** 2))),
                           float(np.sqrt(np.mean(after[inl] ** 2))))
+
+
+def relative_pointing(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPCModel,
+                      sweep: SweepResult, **kwargs) -> PointingResult:
+    """:func:`match_ties` then :func:`fit_pointing` for one pair of images (or crops)."""
+    return fit_pointing(ref, src, match_ties(ref_img, ref, src_img, src, sweep, **kwargs))
 
 
 def _parabola(a: float, b: float, c: float) -> float:

@@ -91,29 +91,31 @@ def splat_points(grid: Grid, x, y, z, s):
     return dsm.reshape(grid.height, grid.width).astype(np.float32), sig.reshape(grid.height, grid.width).astype(np.float32)
 
 
+def fill_values(values: np.ndarray, valid: np.ndarray, max_distance_px: float) -> np.ndarray:
+    """GDAL FillNodata of ``values`` where not ``valid``, up to ``max_distance_px``; NaN beyond."""
+    from rasterio.fill import fillnodata
+
+    mask = valid.astype(np.uint8)
+    filled = fillnodata(np.where(valid, values, 0).astype(np.float32), mask=mask,
+                        max_search_distance=max_distance_px, smoothing_iterations=0)
+    reach = fillnodata(valid.astype(np.float32), mask=mask, max_search_distance=max_distance_px,
+                       smoothing_iterations=0)
+    return np.where(valid, values, np.where(reach > 0.5, filled, np.nan)).astype(np.float32)
+
+
 def fill_small_gaps(dsm: np.ndarray, sigma: np.ndarray, max_distance_px: float = 3.0):
     """Fill sampling gaps up to ``max_distance_px`` cells from data (GDAL FillNodata).
 
     Filled σ is the filled value plus the local height spread, so interpolated cells never
     claim more confidence than their neighbours.
     """
-    from rasterio.fill import fillnodata
-
     valid = np.isfinite(dsm)
     if valid.all() or not valid.any():
         return dsm, sigma
-    mask = valid.astype(np.uint8)
-    filled = fillnodata(np.where(valid, dsm, 0).astype(np.float32), mask=mask,
-                        max_search_distance=max_distance_px, smoothing_iterations=0)
-    sfilled = fillnodata(np.where(valid, sigma, 0).astype(np.float32), mask=mask,
-                         max_search_distance=max_distance_px, smoothing_iterations=0)
-    reach = fillnodata(np.ones_like(dsm, dtype=np.float32) * valid, mask=mask,
-                       max_search_distance=max_distance_px, smoothing_iterations=0)
-    got = ~valid & (reach > 0.5)
-    out = np.where(valid, dsm, np.where(got, filled, np.nan)).astype(np.float32)
-    spread = _local_spread(np.where(valid, dsm, np.nan))
-    sig = np.where(valid, sigma, np.where(got, sfilled + np.nan_to_num(spread, nan=0.0), np.nan)).astype(np.float32)
-    return out, sig
+    out = fill_values(dsm, valid, max_distance_px)
+    spread = np.nan_to_num(_local_spread(np.where(valid, dsm, np.nan)), nan=0.0)
+    sig = np.where(valid, sigma, fill_values(sigma, valid, max_distance_px) + spread)
+    return out, np.where(np.isfinite(out), sig, np.nan).astype(np.float32)
 
 
 def _local_spread(a: np.ndarray) -> np.ndarray:

@@ -25,6 +25,10 @@ def add_arguments(p):
     p.add_argument("--no-pointing-correction", action="store_true", help="skip the relative pointing correction")
     p.add_argument("--window", type=int, default=256, help="inference window, reference pixels")
     p.add_argument("--overlap", type=int, default=48, help="overlap of neighbouring windows, pixels")
+    p.add_argument("--scheduler", default=None,
+                   help="where windows run: in-process (default), threads, local (a Dask LocalCluster) or "
+                        "tcp://HOST:PORT (an existing Dask cluster)")
+    p.add_argument("--workers", type=int, default=None, help="workers of --scheduler local/threads (default: cores)")
     p.add_argument("--out-dsm", required=True, help="output DSM GeoTIFF")
     p.add_argument("--out-sigma", required=True, help="output sigma GeoTIFF")
 
@@ -38,5 +42,6 @@ def run(args, reporter):
         resolution_m=args.resolution, device=args.device, model=args.model, vertical_datum=args.vertical_datum,
         fusion=args.fusion, datum=args.datum, window_px=args.window, overlap_px=args.overlap,
         pointing_correction=not args.no_pointing_correction, estimator=args.estimator,
+        scheduler=args.scheduler, workers=args.workers,
     )
     return reconstruct(job, reporter)
