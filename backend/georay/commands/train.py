@@ -1,0 +1,31 @@
+"""``georay train``: train the GeoRay network on synthetic tiles (see :mod:`georay.train`)."""
+
+from __future__ import annotations
+
+NAME = "train"
+HELP = "train the GeoRay network on synthetic tiles (seeds < 9000) from a JSON configuration"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--config", required=True, help="training configuration (JSON), e.g. configs/default_cpu.json")
+    parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in the output folder")
+    parser.add_argument("--out", default=None, help="output folder (overrides the configuration's out_dir)")
+    parser.add_argument("--data", nargs="+", default=None, help="tile folders (override the configuration's data)")
+    parser.add_argument("--steps", type=int, default=None, help="number of steps (overrides the configuration)")
+    parser.add_argument("--device", default=None, choices=("auto", "cpu", "cuda"),
+                        help="device (overrides the configuration; auto = CUDA when available)")
+
+
+def run(args, reporter) -> dict:
+    from georay.train import TrainConfig, train
+
+    cfg = TrainConfig.from_file(args.config)
+    if args.out:
+        cfg.out_dir = args.out
+    if args.data:
+        cfg.data = list(args.data)
+    if args.steps:
+        cfg.steps = args.steps
+    if args.device:
+        cfg.device = args.device
+    return train(cfg, reporter, resume=args.resume)

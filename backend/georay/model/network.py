@@ -1,0 +1,491 @@
+"""The GeoRay network (seed Sec. III, DESIGN.md §4): backbone + heads, a dict of named tensors out.
+
+Precision: the network never sees an absolute height. Hypotheses enter as offsets from the
+bracket centre (``offsets_m``), every learned quantity is relative, and the absolute height is
+``h_centre_m`` (float64) + the relative result, added in float64 at the very end. Shifting every
+RPC's height offset and the bracket by δ therefore moves ``height_m`` by δ for any weights
+(seed Sec. III-D), and float32 never has to hold a height of thousands of metres.
+
+Shapes: B batch, S = N − 1 source views, K hypotheses, C feature channels, D token width,
+(H, W) reference crop, (Hs, Ws) source crops, (Ho, Wo) = (H, W) / stride output grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from georay.model.backbones import DepthAnythingPrior, ResBlock, build_backbone, standardise_image
+from georay.model.config import ModelConfig, parse_fusion
+from georay.model.rays import Bracket, RayGeometry, Window, compute_ray_geometry
+
+#: Keys of a model batch (see :func:`make_batch`).
+BATCH_KEYS = ("ref_image", "src_images", "grid", "grid_valid", "rho_px_per_m", "angle_deg", "gsd_m",
+              "offsets_m", "step_m", "h_centre_m")
+
+#: Entries of the geometry token, in order (all invariant to a vertical-origin shift).
+GEOMETRY_TOKEN_ENTRIES = ("t_rel", "step_m", "rho_step_px", "angle_deg", "gsd_m")
+
+
+def make_batch(ref_image: np.ndarray, src_images: list[np.ndarray], geometry: RayGeometry) -> dict[str, torch.Tensor]:
+    """One sample (B = 1) of model input from crops and their ray geometry.
+
+    Args:
+        ref_image: [H, W] reference crop (digital numbers), the window of ``geometry``.
+        src_images: S source crops [Hs, Ws], all of one size, in the order of the source RPCs.
+        geometry: :func:`georay.model.rays.compute_ray_geometry` of these windows.
+
+    Returns:
+        ref_image [1, 1, H, W] f32; src_images [1, S, 1, Hs, Ws] f32; grid [1, S, K, Ho, Wo, 2]
+        f32; grid_valid [1, S, K, Ho, Wo] bool; rho_px_per_m [1, S, Ho, Wo] f32; angle_deg
+        [1, S] f32; gsd_m [1, S + 1] f32; offsets_m [1, K] f32; step_m [1] f32; h_centre_m [1] f64.
+    """
+    shapes = {np.shape(s) for s in src_images}
+    if len(shapes) != 1:
+        raise ValueError(f"source crops must share one size, got {sorted(shapes)}")
+    f32 = torch.float32
+    return {
+        "ref_image": torch.as_tensor(np.asarray(ref_image, np.float32))[None, None],
+        "src_images": torch.as_tensor(np.stack([np.asarray(s, np.float32) for s in src_images]))[None, :, None],
+        "grid": torch.as_tensor(geometry.grid, dtype=f32)[None],
+        "grid_valid": torch.as_tensor(geometry.grid_valid)[None],
+        "rho_px_per_m": torch.as_tensor(geometry.rho_px_per_m, dtype=f32)[None],
+        "angle_deg": torch.as_tensor(geometry.angle_deg, dtype=f32)[None],
+        "gsd_m": torch.as_tensor(geometry.gsd_m, dtype=f32)[None],
+        "offsets_m": torch.as_tensor(geometry.offsets_m, dtype=f32)[None],
+        "step_m": torch.tensor([geometry.step_m], dtype=f32),
+        "h_centre_m": torch.tensor([geometry.h_centre_m], dtype=torch.float64),
+    }
+
+
+def _common_size(images: list[np.ndarray], windows: list[Window]):
+    """Source crops of different sizes → one size (zeros at the bottom and right), windows grown to match.
+
+    Returns:
+        (padded crops, grown windows, original (height, width) of each crop).
+    """
+    hh = max(np.shape(i)[0] for i in images)
+    ww = max(np.shape(i)[1] for i in images)
+    out_i, out_w, sizes = [], [], []
+    for img, win in zip(images, windows):
+        img = np.asarray(img)
+        if img.shape != (win.height, win.width):
+            raise ValueError(f"source crop of shape {img.shape} for window {win}")
+        out_i.append(np.pad(img, ((0, hh - img.shape[0]), (0, ww - img.shape[1]))))
+        out_w.append(Window(win.col0, win.row0, ww, hh))
+        sizes.append(img.shape)
+    return out_i, out_w, sizes
+
+
+def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Concatenate B = 1 batches (same sizes, S and K) along the batch dimension."""
+    return {k: torch.cat([s[k] for s in samples]) for k in samples[0]}
+
+
+def masked_median(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Per-sample lower median of x [B, ...] over ``mask`` (all pixels where a sample has none)."""
+    flat = x.flatten(1)
+    m = mask.flatten(1)
+    med = flat.masked_fill(~m, float("nan")).nanmedian(dim=1).values
+    return torch.where(m.any(dim=1), med, flat.median(dim=1).values)
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Per-sample mean of x [B, Z, ...] over mask [B, ...] → [B, Z]."""
+    m = mask.unsqueeze(1).to(x.dtype)
+    return (x * m).flatten(2).sum(-1) / m.flatten(2).sum(-1).clamp_min(1.0)
+
+
+class RayFieldSampler(nn.Module):
+    """Source features along the reference rays (seed Eq. sampling): F_i(q_i(p, h_k)).
+
+    Bilinear ``grid_sample`` of [B·S, C, Hs', Ws'] source features at the normalised grid;
+    positions outside a source window read zeros and are masked by ``grid_valid``.
+    """
+
+    def forward(self, src_feat: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+        """src_feat [B, S, C, Hf, Wf], grid [B, S, K, Ho, Wo, 2] → [B, S, C, K, Ho, Wo]."""
+        b, s, c, hf, wf = src_feat.shape
+        _, _, k, ho, wo, _ = grid.shape
+        out = F.grid_sample(src_feat.reshape(b * s, c, hf, wf), grid.reshape(b * s, k * ho, wo, 2).to(src_feat.dtype),
+                            mode="bilinear", padding_mode="zeros", align_corners=False)
+        return out.view(b, s, c, k, ho, wo)
+
+
+def geometry_token(batch: dict[str, torch.Tensor], ho: int, wo: int) -> torch.Tensor:
+    """The per-hypothesis geometry token of every view (DESIGN.md §4.2).
+
+    Entries (:data:`GEOMETRY_TOKEN_ENTRIES`): hypothesis coordinate relative to the bracket
+    t = offset / half-width ∈ (−1, 1); its step (m); ρ_i·step (px of track per step); the pairwise
+    convergence angle (deg); the reference GSD (m). None depends on the vertical origin.
+
+    Returns:
+        [B, S, K, 5, Ho, Wo] float32.
+    """
+    off, step = batch["offsets_m"], batch["step_m"]
+    b, k = off.shape
+    s = batch["angle_deg"].shape[1]
+    half = 0.5 * k * step
+    ones = off.new_ones(b, s, k, ho, wo)
+    t = (off / half[:, None])[:, None, :, None, None] * ones
+    st = step[:, None, None, None, None] * ones
+    rho_step = (batch["rho_px_per_m"] * step[:, None, None, None])[:, :, None] * ones
+    ang = batch["angle_deg"][:, :, None, None, None] * ones
+    gsd = batch["gsd_m"][:, 0, None, None, None, None] * ones
+    return torch.stack([t, st, rho_step, ang, gsd], dim=3)
+
+
+class CrossViewAggregator(nn.Module):
+    """Ray tokens from correlation across views with a learned mixing layer (seed Eq. token).
+
+    For each source i, hypothesis k and pixel p: the group-wise correlation
+    c_{i,g} = <Φ_r^g(p), Φ_i^g(q_i(p, h_k))> (G groups), concatenated with the view's geometry
+    entries, is mixed by a learned linear layer into D channels; the views are averaged over
+    those that see the point (a permutation-invariant mean), and an embedding of the shared
+    geometry entries is added.
+    """
+
+    def __init__(self, channels: int, groups: int, dim: int):
+        super().__init__()
+        self.groups = groups
+        self.mix = nn.Linear(groups + 4, dim)
+        self.geo = nn.Linear(4, dim)
+        self.scale = 1.0 / math.sqrt(channels // groups)
+
+    def forward(self, ref_feat, sampled, valid, token, gsd_m):
+        """ref_feat [B, C, Ho, Wo], sampled [B, S, C, K, Ho, Wo], valid [B, S, K, Ho, Wo],
+        token [B, S, K, 5, Ho, Wo], gsd_m [B, S + 1] → (tokens [B, K, D, Ho, Wo],
+        visible fraction [B, K, Ho, Wo])."""
+        b, s, c, k, ho, wo = sampled.shape
+        g = self.groups
+        fr = ref_feat.view(b, 1, g, c // g, 1, ho, wo)
+        corr = (fr * sampled.view(b, s, g, c // g, k, ho, wo)).sum(3) * self.scale  # [B,S,G,K,Ho,Wo]
+        t, st, rho_step, ang, gsd = token.unbind(3)
+        gsd_ratio = torch.log(gsd_m[:, 1:] / gsd_m[:, :1])[:, :, None, None, None].expand_as(ang)
+        view_geo = torch.stack([torch.log1p(rho_step), torch.deg2rad(ang), gsd_ratio,
+                                torch.ones_like(ang)], dim=2)  # [B,S,4,K,Ho,Wo]
+        x = torch.cat([corr, view_geo], dim=2).permute(0, 1, 3, 4, 5, 2)  # [B,S,K,Ho,Wo,G+4]
+        m = valid.unsqueeze(-1).to(x.dtype)
+        n = m.sum(1)
+        agg = (self.mix(x) * m).sum(1) / n.clamp_min(1.0)  # [B,K,Ho,Wo,D]
+        shared = torch.stack([t[:, 0], torch.log(st[:, 0] / gsd[:, 0]), torch.log(gsd[:, 0]),
+                              n[..., 0] / s], dim=-1)
+        tokens = agg + self.geo(shared)
+        return tokens.permute(0, 1, 4, 2, 3).contiguous(), n[..., 0] / s
+
+
+class RayTransformer(nn.Module):
+    """Attention over the K hypotheses of each ray and the score head (seed Eq. dist).
+
+    A residual 3×3 convolution first gives each hypothesis slice spatial context; a pre-norm
+    Transformer encoder then attends along K; a linear score head gives logits, and
+    π_k = softmax_k(logits).
+    """
+
+    def __init__(self, dim: int, layers: int, heads: int):
+        super().__init__()
+        self.context = ResBlock(dim, dim)
+        layer = nn.TransformerEncoderLayer(dim, heads, dim_feedforward=2 * dim, dropout=0.0,
+                                           batch_first=True, norm_first=True, activation="gelu")
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.score = nn.Linear(dim, 1)
+
+    def forward(self, tokens: torch.Tensor):
+        """tokens [B, K, D, Ho, Wo] → (logits [B, K, Ho, Wo], features [B, K, D, Ho, Wo])."""
+        b, k, d, ho, wo = tokens.shape
+        x = self.context(tokens.reshape(b * k, d, ho, wo)).view(b, k, d, ho, wo)
+        seq = x.permute(0, 3, 4, 1, 2).reshape(b * ho * wo, k, d)
+        seq = self.encoder(seq)
+        logits = self.score(seq)[..., 0].view(b, ho, wo, k).permute(0, 3, 1, 2)
+        feats = seq.view(b, ho, wo, k, d).permute(0, 3, 4, 1, 2)
+        return logits, feats
+
+
+class SmallUNet(nn.Module):
+    """Two-level UNet: [B, c_in, H, W] → [B, c_out, H, W] (any H, W); last layer starts at zero."""
+
+    def __init__(self, c_in: int, width: int, c_out: int):
+        super().__init__()
+        self.enc = ResBlock(c_in, width)
+        self.down = ResBlock(width, 2 * width, stride=2)
+        self.mid = ResBlock(2 * width, 2 * width)
+        self.dec = ResBlock(3 * width, width)
+        self.out = nn.Conv2d(width, c_out, 3, 1, 1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, x):
+        e = self.enc(x)
+        m = self.mid(self.down(e))
+        u = F.interpolate(m, size=e.shape[-2:], mode="bilinear", align_corners=False)
+        return self.out(self.dec(torch.cat([e, u], dim=1)))
+
+
+class ReliefHead(nn.Module):
+    """Refines the soft-argmin height and predicts σ_mv (DESIGN.md §4.3).
+
+    Inputs, all in units of the bracket: soft-argmin offset / half-width, entropy and spread of
+    π, visible fraction, the π-weighted ray feature and the reference features. Output: a
+    residual in hypothesis steps and σ_mv = step·softplus(·) + 0.01 m.
+    """
+
+    def __init__(self, dim: int, channels: int, width: int):
+        super().__init__()
+        self.unet = SmallUNet(dim + channels + 4, width, 2)
+
+    def forward(self, inputs: torch.Tensor, step: torch.Tensor):
+        out = self.unet(inputs)
+        step = step[:, None, None]
+        return step * out[:, 0], step * F.softplus(out[:, 1] + 1.0) + 0.01
+
+
+class MonoBranch(nn.Module):
+    """Monocular relief of the reference image (DESIGN.md §4.4).
+
+    A small UNet on the reference features (and, with a pretrained prior, the prior's relative
+    inverse depth as a starting relief) gives a relief map r; it is standardised within the tile,
+    r̃ = (r − med r) / mean|r − med r|, and multiplied by a learned metric scale s (metres, from
+    pooled features and the GSD): H_mono = s·r̃ (median exactly 0), σ_mono = s·softplus(·) + 0.05 m.
+    Nothing here sees the RPCs, so the monocular relief is unchanged by a vertical shift.
+    """
+
+    def __init__(self, channels: int, width: int, prior: nn.Module | None):
+        super().__init__()
+        self.prior = prior
+        self.unet = SmallUNet(channels + 1 + (1 if prior is not None else 0), width, 2)
+        self.scale = nn.Sequential(nn.Linear(channels + 1, 32), nn.GELU(), nn.Linear(32, 1))
+        nn.init.constant_(self.scale[2].bias, 2.0)
+
+    def forward(self, ref_feat, ref_std, gsd_ref):
+        ho, wo = ref_feat.shape[-2:]
+        img = F.adaptive_avg_pool2d(ref_std, (ho, wo))
+        parts = [ref_feat, img]
+        base = 0.0
+        if self.prior is not None:
+            p = F.adaptive_avg_pool2d(self.prior(ref_std), (ho, wo))
+            pm = p.flatten(1).median(1).values[:, None, None, None]
+            p = (p - pm) / ((p - pm).abs().mean((1, 2, 3), keepdim=True) + 1e-6)
+            parts.append(p)
+            base = p[:, 0]
+        out = self.unet(torch.cat(parts, dim=1))
+        r = base + out[:, 0]
+        med = r.flatten(1).median(1).values[:, None, None]
+        r_std = (r - med) / ((r - med).abs().mean((1, 2), keepdim=True) + 1e-3)
+        pooled = torch.cat([ref_feat.mean((2, 3)), torch.log(gsd_ref)[:, None]], dim=1)
+        s = F.softplus(self.scale(pooled))[:, :, None]  # [B, 1, 1] metres
+        return s * r_std, s * F.softplus(out[:, 1]) + 0.05, r_std, s[:, 0, 0]
+
+
+class DatumHead(nn.Module):
+    """Datum level (seed Eqs. datumhead, datumlevel).
+
+    Δd = sg[med(H_mv) − med(H_mono)] + r_ψ(z_inv) and d = med(H_mono) + Δd, with z_inv a pooled
+    shift-invariant ray summary (π-weighted ray features, entropy, peak, spread and visibility,
+    averaged over valid pixels) and r_ψ a small MLP whose output is in hypothesis steps.
+    """
+
+    def __init__(self, summary_dim: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(summary_dim, 32), nn.GELU(), nn.Linear(32, 1))
+        nn.init.zeros_(self.mlp[2].weight)
+        nn.init.zeros_(self.mlp[2].bias)
+
+    def forward(self, z_inv, step):
+        return self.mlp(z_inv)[:, 0] * step
+
+
+def fuse(mode: str, w_fixed: float | None, d, h_mv_c, s_mv, h_mono_c, s_mono, mv_valid):
+    """Inverse-variance fusion of the median-centred relief streams (seed Eq. fusion).
+
+    H = d + w·H̃_mv + (1 − w)·H̃_mono. ``learned``: w = σ_mv⁻² / (σ_mv⁻² + σ_mono⁻²) from the
+    learned σs, σ² = (σ_mv⁻² + σ_mono⁻²)⁻¹, and w = 0 where no source sees the ray; ``mv-only``
+    (w = 1, σ_mv); ``mono-only`` (w = 0, σ_mono); ``fixed:W`` (w = W, σ² of that combination of
+    independent streams, w²σ_mv² + (1 − w)²σ_mono²).
+
+    Returns:
+        (H relative [B, Ho, Wo], σ [B, Ho, Wo], w [B, Ho, Wo]).
+    """
+    d = d[:, None, None]
+    if mode == "learned":
+        inv_mv, inv_mono = s_mv.pow(-2), s_mono.pow(-2)
+        w = torch.where(mv_valid, inv_mv / (inv_mv + inv_mono), torch.zeros_like(inv_mv))
+        sigma = torch.where(mv_valid, (inv_mv + inv_mono).rsqrt(), s_mono)
+    elif mode == "mv-only":
+        w, sigma = torch.ones_like(s_mv), s_mv
+    elif mode == "mono-only":
+        w, sigma = torch.zeros_like(s_mv), s_mono
+    else:
+        w = torch.full_like(s_mv, w_fixed)
+        sigma = (w.square() * s_mv.square() + (1 - w).square() * s_mono.square()).sqrt()
+    return d + w * h_mv_c + (1 - w) * h_mono_c, sigma, w
+
+
+class GeoRayModel(nn.Module):
+    """GeoRay: multi-view ray field + monocular relief + datum head, fused with σ (DESIGN.md §4).
+
+    Args:
+        cfg: :class:`georay.model.config.ModelConfig`; ``cfg.fusion`` and ``cfg.datum`` are the
+            default modes, which ``forward``/``infer`` may override (ablations).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.stride = cfg.backbone.stride
+        self.backbone = build_backbone(cfg.backbone)
+        c, d = cfg.backbone.channels, cfg.token_dim
+        self.sampler = RayFieldSampler()
+        self.aggregator = CrossViewAggregator(c, cfg.corr_groups, d)
+        self.ray_transformer = RayTransformer(d, cfg.transformer_layers, cfg.transformer_heads)
+        self.relief_head = ReliefHead(d, c, cfg.unet_width)
+        prior = DepthAnythingPrior(cfg.mono.weights) if cfg.mono.kind == "depth_anything" else None
+        self.mono = MonoBranch(c, cfg.mono.width, prior)
+        self.datum_head = DatumHead(d + 5)
+
+    @property
+    def num_hypotheses(self) -> int:
+        return self.cfg.num_hypotheses
+
+    def frozen_keys(self) -> set[str]:
+        """State-dict keys of frozen pretrained weights (kept in their own files, not in checkpoints).
+
+        The pretrained modules' parameters that do not train and their buffers; their LoRA
+        adapters train and are saved.
+        """
+        prefixes = []
+        if hasattr(self.backbone, "frozen_prefixes"):
+            prefixes += [f"backbone.{p}" for p in self.backbone.frozen_prefixes()]
+        if self.mono.prior is not None:
+            prefixes.append("mono.prior.")
+        if not prefixes:
+            return set()
+        prefixes = tuple(prefixes)
+        keys = {n for n, p in self.named_parameters() if n.startswith(prefixes) and not p.requires_grad}
+        keys |= {n for n, _ in self.named_buffers() if n.startswith(prefixes)}
+        return keys
+
+    def forward(self, batch: dict[str, torch.Tensor], fusion: str | None = None, datum: str | None = None):
+        """Raw outputs for training.
+
+        Args:
+            batch: see :func:`make_batch` (keys :data:`BATCH_KEYS`), on the model's device.
+            fusion, datum: override the configured modes.
+
+        Returns:
+            dict of tensors: ``height_m`` [B, Ho, Wo] float64 absolute (RPC frame);
+            ``height_rel_m`` (relative to the bracket centre), ``sigma_m``, ``fusion_weight``,
+            ``h_mv_rel_m`` (refined multi-view height), ``h_soft_rel_m`` (soft-argmin),
+            ``sigma_mv_m``, ``h_mono_m`` (centred monocular relief), ``relief_mono_std``,
+            ``sigma_mono_m``, ``valid`` (bool), ``visible_fraction``: [B, Ho, Wo];
+            ``logits``, ``pi``: [B, K, Ho, Wo]; ``datum_rel_m``, ``anchor_m``, ``datum_residual_m``,
+            ``mono_scale_m``: [B]; ``z_inv`` [B, D + 5]; ``geometry_token`` [B, S, K, 5, Ho, Wo].
+        """
+        mode, w_fixed = parse_fusion(fusion or self.cfg.fusion)
+        datum = datum or self.cfg.datum
+        if datum not in ("full", "anchor-only", "none"):
+            raise ValueError(f"datum mode {datum!r}")
+        ref = standardise_image(batch["ref_image"])
+        src = batch["src_images"]
+        b, s = src.shape[:2]
+        src = standardise_image(src.flatten(0, 1)).view_as(src)
+        ref_feat = self.backbone(ref)
+        src_feat = self.backbone(src.flatten(0, 1))
+        src_feat = src_feat.view(b, s, *src_feat.shape[1:])
+        k, ho, wo = batch["grid"].shape[2:5]
+        ref_feat = ref_feat[..., :ho, :wo]
+
+        sampled = self.sampler(src_feat, batch["grid"])
+        token = geometry_token(batch, ho, wo)
+        tokens, visible = self.aggregator(ref_feat, sampled, batch["grid_valid"], token, batch["gsd_m"])
+        logits, ray_feat = self.ray_transformer(tokens)
+        pi = logits.softmax(dim=1)
+        off = batch["offsets_m"][:, :, None, None]
+        step = batch["step_m"]
+        h_soft = (pi * off).sum(1)
+        spread = ((pi * (off - h_soft[:, None]).square()).sum(1) + 1e-12).sqrt() / step[:, None, None]
+        entropy = -(pi * pi.clamp_min(1e-12).log()).sum(1) / math.log(k)
+        peak = pi.max(1).values
+        vis = visible.mean(1)
+        ctx = (pi[:, :, None] * ray_feat).sum(1)  # [B, D, Ho, Wo]
+        half = (0.5 * k * step)[:, None, None]
+        scal = torch.stack([h_soft / half, entropy, spread, vis], dim=1)
+        dh, sigma_mv = self.relief_head(torch.cat([scal, ctx, ref_feat], dim=1), step)
+        h_mv = h_soft + dh
+        valid = vis > 0.5
+
+        h_mono, sigma_mono, r_std, mono_scale = self.mono(ref_feat, ref, batch["gsd_m"][:, 0])
+        z_inv = torch.cat([masked_mean(ctx, valid), masked_mean(scal[:, 1:], valid), masked_mean(peak[:, None], valid),
+                           (masked_mean((h_soft / half)[:, None].square(), valid)
+                            - masked_mean((h_soft / half)[:, None], valid).square()).clamp_min(0).sqrt()], dim=1)
+        med_mv = masked_median(h_mv, valid)
+        med_mono = masked_median(h_mono, valid)
+        anchor = (med_mv - med_mono).detach()
+        residual = self.datum_head(z_inv, step)
+        if datum == "full":
+            delta_d = anchor + residual
+        elif datum == "anchor-only":
+            delta_d = anchor
+        else:
+            delta_d = torch.zeros_like(anchor)
+        d = med_mono + delta_d
+        h_rel, sigma, w = fuse(mode, w_fixed, d, h_mv - med_mv[:, None, None], sigma_mv,
+                               h_mono - med_mono[:, None, None], sigma_mono, valid)
+        return {
+            "height_m": batch["h_centre_m"].to(torch.float64)[:, None, None] + h_rel.to(torch.float64),
+            "height_rel_m": h_rel, "sigma_m": sigma, "fusion_weight": w,
+            "h_mv_rel_m": h_mv, "h_soft_rel_m": h_soft, "sigma_mv_m": sigma_mv,
+            "h_mono_m": h_mono, "relief_mono_std": r_std, "sigma_mono_m": sigma_mono,
+            "valid": valid, "visible_fraction": vis, "logits": logits, "pi": pi,
+            "datum_rel_m": d, "anchor_m": anchor, "datum_residual_m": residual, "mono_scale_m": mono_scale,
+            "z_inv": z_inv, "geometry_token": token,
+        }
+
+    @torch.inference_mode()
+    def infer(self, ref_image, src_images, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
+              *, fusion: str | None = None, datum: str | None = None, device=None) -> dict[str, np.ndarray]:
+        """DSM and σ of one reference window: geometry, device, dtype and post-processing.
+
+        Args:
+            ref_image: [H, W] crop of the reference image at ``ref_window`` (digital numbers).
+            src_images: S crops [Hs_i, Ws_i] of the source images at ``src_windows`` (crops of
+                different sizes are zero-padded to a common size; rays into the padding are masked).
+            ref_rpc, src_rpcs: cameras of the full images (:class:`georay.rpc.RPCModel`), any
+                pointing correction already applied.
+            ref_window, src_windows: (col0, row0, width, height) px in each full image.
+            bracket: :class:`georay.model.rays.Bracket` or (lo_m, hi_m), metres, RPC frame,
+                found without the reference truth (coarse sweep / RPC range).
+            fusion, datum: override the configured modes.
+            device: torch device to run on (default: where the model's parameters are).
+
+        Returns:
+            numpy dict on the output grid [Ho, Wo] = (H, W) // stride, whose pixel (i, j) is the
+            reference pixel (``cols[i, j]``, ``rows[i, j]``) of the full image: ``height_m``
+            (float64, metres, RPC frame), ``sigma_m``, ``fusion_weight``, ``h_mono_m`` (float32),
+            ``valid`` (bool), ``cols``, ``rows`` (float64), and ``datum_rel_m`` (float).
+        """
+        if not isinstance(bracket, Bracket):
+            bracket = Bracket(float(bracket[0]), float(bracket[1]))
+        src_images, src_windows, sizes = _common_size(list(src_images), [Window.of(w) for w in src_windows])
+        geo = compute_ray_geometry(ref_rpc, list(src_rpcs), ref_window, src_windows, bracket,
+                                   self.num_hypotheses, self.stride)
+        for i, ((h_i, w_i), win) in enumerate(zip(sizes, src_windows)):
+            # rays that land in the zero padding of a smaller crop see nothing
+            g = geo.grid[i]
+            geo.grid_valid[i] &= (g[..., 0] <= 2.0 * w_i / win.width - 1.0) & (g[..., 1] <= 2.0 * h_i / win.height - 1.0)
+        device = torch.device(device) if device is not None else next(self.parameters()).device
+        batch = {k: v.to(device) for k, v in make_batch(ref_image, src_images, geo).items()}
+        was_training = self.training
+        self.eval()
+        try:
+            out = self.forward(batch, fusion=fusion, datum=datum)
+        finally:
+            self.train(was_training)
+        res = {k: out[k][0].cpu().numpy() for k in ("height_m", "sigma_m", "fusion_weight", "h_mono_m", "valid")}
+        res["cols"], res["rows"] = geo.ref_cols, geo.ref_rows
+        res["datum_rel_m"] = float(out["datum_rel_m"][0])
+        return res

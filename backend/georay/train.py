@@ -1,0 +1,304 @@
+"""Training of the GeoRay network on synthetic tiles (``georay train``, DESIGN.md §4.7).
+
+L = λ_h L_h + λ_ray L_ray + λ_mono L_mono + λ_anc L_anc + λ_nll L_nll + λ_grad L_grad with the
+seed's weights (1, 0.5, 0.2, 0.2, 0.1, 0.05):
+
+- L_h: Huber (1 m) of the fused height H and of the refined multi-view height H_mv (deep
+  supervision of the relief head), relative to the bracket centre, over truth pixels.
+- L_ray: cross-entropy of π (Eq. dist) against the two-hot distribution of the truth height
+  between its neighbouring hypotheses (pixels whose truth lies inside the bracket).
+- L_mono: L1 of the centred monocular relief H_mono against the median-centred truth.
+- L_anc: L1 of the datum level d against the median truth (Eq. datumlevel).
+- L_nll: Gaussian NLL of (H, σ), (H_mv, σ_mv) and (H_mono, σ_mono), means detached (σ only).
+- L_grad: L1 of the finite-difference height gradients of H against the truth's.
+
+Monitored identities (seed Sec. III-D), on one sample every ``monitor_every`` steps, with a
+fresh shift δ ~ U(−7, 7) m of every RPC height offset and the bracket:
+C_trk = mean |H(δ) − H − δ| (m) and C_inv = max |Δ| over the shift-invariant quantities
+(geometry tokens, z_inv, monocular relief). Both must be ~0 to float precision.
+
+Optimiser: AdamW, linear warm-up then cosine decay to ``min_lr_ratio``·lr. Checkpoints every
+``checkpoint_every`` steps: ``checkpoints/step_N.safetensors`` (model + config) and
+``step_N.state.pt`` (optimiser, scheduler, step, random states; read with weights_only), with
+``latest.json`` pointing at the newest; ``--resume`` continues from it. Logs: JSON lines in
+``train_log.jsonl``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from georay.errors import BadInput
+
+LOSS_NAMES = ("h", "ray", "mono", "anc", "nll", "grad")
+SEED_LOSS_WEIGHTS = {"h": 1.0, "ray": 0.5, "mono": 0.2, "anc": 0.2, "nll": 0.1, "grad": 0.05}
+
+
+@dataclass
+class TrainConfig:
+    """A training run, loaded from JSON (``georay train --config``).
+
+    Attributes:
+        data: tile folders, or folders of tile folders (``georay synth-dataset`` output).
+        out_dir: where checkpoints and logs go (``--out`` overrides).
+        steps, batch_size: optimiser steps and samples per step.
+        lr, weight_decay, warmup_steps, min_lr_ratio, grad_clip: AdamW and its schedule.
+        log_every, monitor_every, checkpoint_every, keep_checkpoints: bookkeeping cadence.
+        seed: random seed (model init, sampling).
+        device: ``auto`` | ``cpu`` | ``cuda``.
+        threads: torch CPU threads (0 = torch's default).
+        sampler: :class:`georay.model.tiles.SamplerConfig` fields (crops, views, δ-shift, bracket).
+        loss_weights: λ of the six losses (default: the seed's).
+        model: :class:`georay.model.config.ModelConfig` fields.
+    """
+
+    data: list[str] = field(default_factory=list)
+    out_dir: str = "runs/georay"
+    steps: int = 1000
+    batch_size: int = 4
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0
+    log_every: int = 10
+    monitor_every: int = 100
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 0
+    sampler: dict[str, Any] = field(default_factory=dict)
+    loss_weights: dict[str, float] = field(default_factory=lambda: dict(SEED_LOSS_WEIGHTS))
+    model: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> TrainConfig:
+        path = Path(path)
+        try:
+            raw = json.loads(path.read_text())
+        except OSError:
+            raise BadInput(f"{path}: training configuration not found") from None
+        except json.JSONDecodeError as exc:
+            raise BadInput(f"{path}: not valid JSON ({exc})") from None
+        return cls.from_dict(raw, where=str(path))
+
+    @classmethod
+    def from_dict(cls, raw: dict, where: str = "training configuration") -> TrainConfig:
+        from georay.model.config import build_dataclass
+        from georay.model.tiles import SamplerConfig
+
+        if isinstance(raw, dict):
+            raw = {k: v for k, v in raw.items() if not k.startswith("_")}  # "_comment" keys
+        cfg = build_dataclass(cls, raw, where)
+        weights = dict(SEED_LOSS_WEIGHTS)
+        bad = sorted(set(cfg.loss_weights) - set(LOSS_NAMES))
+        if bad:
+            raise BadInput(f"{where}: unknown loss(es) {bad}; the losses are {list(LOSS_NAMES)}")
+        weights.update(cfg.loss_weights)
+        cfg.loss_weights = weights
+        build_dataclass(SamplerConfig, cfg.sampler, f"{where}: sampler")
+        if cfg.steps < 1 or cfg.batch_size < 1:
+            raise BadInput(f"{where}: steps and batch_size must be positive")
+        return cfg
+
+
+# ----------------------------------------------------------------------------------- losses
+def _huber(x, delta=1.0):
+    a = x.abs()
+    return (a.clamp(max=delta) * (a - 0.5 * a.clamp(max=delta)))  # 0.5x² inside, linear outside
+
+
+def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
+    """The six losses and their weighted sum (tensor ``total``); see the module docstring."""
+    import torch
+
+    from georay.model.network import masked_median
+
+    t, m = batch["target_rel_m"], batch["target_valid"]
+    mf = m.float()
+    n = mf.sum().clamp_min(1.0)
+
+    def mean(x):
+        return (x * mf).sum() / n
+
+    losses = {"h": 0.5 * (mean(_huber(out["height_rel_m"] - t)) + mean(_huber(out["h_mv_rel_m"] - t)))}
+    off, step = batch["offsets_m"], batch["step_m"]
+    k = off.shape[1]
+    u = (t - off[:, :1, None]) / step[:, None, None]  # fractional hypothesis index of the truth
+    inside = m & (u >= 0) & (u <= k - 1)
+    lo = u.clamp(0, k - 1).floor().long().clamp(max=k - 2)
+    frac = (u.clamp(0, k - 1) - lo).clamp(0, 1)
+    logp = out["logits"].log_softmax(dim=1)
+    ce = -((1 - frac) * logp.gather(1, lo[:, None])[:, 0] + frac * logp.gather(1, (lo + 1)[:, None])[:, 0])
+    losses["ray"] = (ce * inside).sum() / inside.sum().clamp_min(1)
+    med_t = masked_median(t, m)
+    t_c = t - med_t[:, None, None]
+    losses["mono"] = mean((out["h_mono_m"] - t_c).abs())
+    losses["anc"] = (out["datum_rel_m"] - med_t).abs().mean()
+
+    def nll(mu, sigma, target):
+        return mean(0.5 * ((mu.detach() - target) / sigma).square() + torch.log(sigma))
+
+    losses["nll"] = (nll(out["height_rel_m"], out["sigma_m"], t) + nll(out["h_mv_rel_m"], out["sigma_mv_m"], t)
+                     + nll(out["h_mono_m"], out["sigma_mono_m"], t_c)) / 3
+    h = out["height_rel_m"]
+    gx = (m[..., 1:] & m[..., :-1]).float()
+    gy = (m[:, 1:] & m[:, :-1]).float()
+    ex = ((h[..., 1:] - h[..., :-1]) - (t[..., 1:] - t[..., :-1])).abs()
+    ey = ((h[:, 1:] - h[:, :-1]) - (t[:, 1:] - t[:, :-1])).abs()
+    losses["grad"] = 0.5 * ((ex * gx).sum() / gx.sum().clamp_min(1) + (ey * gy).sum() / gy.sum().clamp_min(1))
+    losses["total"] = sum(weights[name] * losses[name] for name in LOSS_NAMES)
+    with torch.no_grad():
+        losses["mae_m"] = mean((h - t).abs())
+    return losses
+
+
+def monitor_identities(model, spec, num_hypotheses: int, stride: int, device, delta_m: float) -> dict[str, float]:
+    """C_trk (m) and C_inv of one sample under a vertical shift δ of every RPC and the bracket."""
+    import torch
+
+    from georay.model.tiles import build_sample
+
+    was = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            a = {k: v.to(device) for k, v in build_sample(spec, num_hypotheses, stride).items()}
+            b = {k: v.to(device) for k, v in build_sample(spec, num_hypotheses, stride, delta_m=delta_m).items()}
+            oa, ob = model(a), model(b)
+    finally:
+        model.train(was)
+    c_trk = float((ob["height_m"] - oa["height_m"] - delta_m).abs().mean())
+    c_inv = max(float((ob[k] - oa[k]).abs().max()) for k in ("geometry_token", "z_inv", "h_mono_m"))
+    return {"C_trk_m": c_trk, "C_inv": c_inv, "monitor_delta_m": delta_m}
+
+
+# ----------------------------------------------------------------------------------- loop
+def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
+    """Linear warm-up over ``warmup`` steps, then cosine decay to ``min_ratio`` at ``total``."""
+    if step < warmup:
+        return (step + 1) / warmup
+    p = min(1.0, (step - warmup) / max(1, total - warmup))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * p))
+
+
+def _latest(out_dir: Path) -> dict | None:
+    f = out_dir / "latest.json"
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
+    """Run (or resume) a training run; returns the outputs of ``georay train``."""
+    import torch
+
+    from georay.model import GeoRayModel, ModelConfig, collate, resolve_device, save_model
+    from georay.model.checkpoint import load_weights, read_checkpoint
+    from georay.model.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
+
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "checkpoints").mkdir(exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    log = reporter.log if reporter is not None else (lambda *a, **k: None)
+    model_cfg = ModelConfig.from_dict(cfg.model)
+    paths = find_tiles(cfg.data)
+    tiles = [load_tile(p) for p in paths]
+    log(f"training on {len(tiles)} tiles, device {device}")
+    torch.manual_seed(cfg.seed)
+    model = GeoRayModel(model_cfg).to(device)
+    params = [p for p in model.parameters() if p.requires_grad]
+    n_params = sum(p.numel() for p in params)
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio))
+    k, stride = model_cfg.num_hypotheses, model_cfg.backbone.stride
+    sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed)
+    start = 0
+    if resume:
+        latest = _latest(out_dir)
+        if latest is None:
+            raise BadInput(f"--resume: no checkpoint in {out_dir} (no latest.json)")
+        saved_cfg, tensors, _ = read_checkpoint(latest["model"])
+        if saved_cfg.to_dict() != model_cfg.to_dict():
+            raise BadInput(f"--resume: the checkpoint in {out_dir} was trained with another model configuration")
+        load_weights(model, tensors, latest["model"])
+        state = torch.load(latest["state"], map_location=device, weights_only=True)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        sampler.rng.bit_generator.state = json.loads(state["sampler_rng"])
+        start = int(state["step"])
+        log(f"resumed from step {start}")
+    model.train()
+    log_path = out_dir / "train_log.jsonl"
+    mon_rng = np.random.default_rng(cfg.seed + 1 + start)
+    last, times = {}, []
+    with open(log_path, "a") as log_file:
+        for step in range(start, cfg.steps):
+            t0 = time.perf_counter()
+            specs = [sampler.spec() for _ in range(cfg.batch_size)]
+            batch = {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}
+            out = model(batch)
+            losses = compute_losses(out, batch, cfg.loss_weights)
+            if not torch.isfinite(losses["total"]):
+                raise RuntimeError(f"training diverged at step {step} (loss {float(losses['total'])})")
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            gnorm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip))
+            opt.step()
+            sched.step()
+            times.append(time.perf_counter() - t0)
+            done = step + 1
+            if done % cfg.log_every == 0 or done == cfg.steps or done % cfg.monitor_every == 0:
+                rec = {"step": done, "lr": opt.param_groups[0]["lr"], "grad_norm": gnorm,
+                       "step_time_s": float(np.mean(times[-cfg.log_every:]))}
+                rec.update({f"loss_{name}": float(v.detach()) for name, v in losses.items() if name not in ("total", "mae_m")})
+                rec["loss_total"] = float(losses["total"].detach())
+                rec["mae_m"] = float(losses["mae_m"])
+                if done % cfg.monitor_every == 0 or done == cfg.steps:
+                    rec.update(monitor_identities(model, specs[0], k, stride, device, float(mon_rng.uniform(-7, 7))))
+                log_file.write(json.dumps(rec) + "\n")
+                log_file.flush()
+                last = rec
+                log(f"step {done}/{cfg.steps} loss {rec['loss_total']:.4f} mae {rec['mae_m']:.3f} m"
+                    + (f" C_trk {rec['C_trk_m']:.2e} m C_inv {rec['C_inv']:.2e}" if "C_trk_m" in rec else ""))
+            if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+                _save(model, opt, sched, sampler, done, out_dir, cfg, n_params)
+            if reporter is not None:
+                reporter.progress(done / cfg.steps, "training")
+    final = out_dir / "model.safetensors"
+    save_model(model, final, {"steps": cfg.steps, "trainable_parameters": n_params})
+    return {"model": str(final), "steps": cfg.steps, "log": str(log_path), "trainable_parameters": n_params,
+            "mean_step_time_s": float(np.mean(times)) if times else None, "last": last, "device": str(device)}
+
+
+def _save(model, opt, sched, sampler, step, out_dir: Path, cfg: TrainConfig, n_params: int) -> None:
+    import torch
+
+    from georay.model import save_model
+
+    ck = out_dir / "checkpoints"
+    mpath = ck / f"step_{step:07d}.safetensors"
+    spath = ck / f"step_{step:07d}.state.pt"
+    save_model(model, mpath, {"step": step, "trainable_parameters": n_params})
+    tmp = spath.with_name(spath.name + ".partial")
+    torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step,
+                "torch_rng": torch.get_rng_state(), "sampler_rng": json.dumps(sampler.rng.bit_generator.state)}, tmp)
+    tmp.replace(spath)
+    latest = out_dir / "latest.json"
+    tmp = latest.with_name("latest.json.partial")
+    tmp.write_text(json.dumps({"step": step, "model": str(mpath), "state": str(spath)}))
+    tmp.replace(latest)
+    for old in sorted(ck.glob("step_*.safetensors"))[:-cfg.keep_checkpoints]:
+        old.unlink()
+        Path(str(old).replace(".safetensors", ".state.pt")).unlink(missing_ok=True)
