@@ -1,0 +1,66 @@
+"""``georay synth``: make one synthetic tile with ground truth (SatGauge-synth, issue 3)."""
+
+from __future__ import annotations
+
+NAME = "synth"
+HELP = "make a synthetic satellite tile: RPC views, truth DSM, per-view truth heights, scene.json"
+
+
+def add_arguments(p):
+    p.add_argument("--tier", required=True, help="L1 (in-domain, ~30° convergence), L2 (new region, 15-20°), "
+                   "L3 (0.3 m city, oblique ~40°)")
+    p.add_argument("--seed", required=True, help="integer seed; < 9000 training, >= 9000 held out")
+    p.add_argument("--size", default="512", help="image width and height in pixels (default 512)")
+    p.add_argument("--views", default="3", help="number of views (default 3; view 0 is the reference)")
+    p.add_argument("--bias-px", default=None, help="common pointing bias in px (per-view part is half); default 1")
+    p.add_argument("--datum-offset-m", default=None,
+                   help="systematic RPC-frame minus truth-frame height offset in m (default: the tier's)")
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+
+
+def parse_int(value, option: str) -> int:
+    """An integer command-line value; BadInput naming ``option`` otherwise."""
+    from georay.errors import BadInput
+
+    try:
+        return int(str(value).strip())
+    except ValueError:
+        raise BadInput(f"{option} {value!r} is not an integer") from None
+
+
+def parse_float(value, option: str) -> float | None:
+    """A float command-line value (or None); BadInput naming ``option`` otherwise."""
+    from georay.errors import BadInput
+
+    if value is None:
+        return None
+    try:
+        return float(str(value).strip())
+    except ValueError:
+        raise BadInput(f"{option} {value!r} is not a number") from None
+
+
+def run(args, reporter):
+    from georay.synth import make_scene
+
+    scene = make_scene(
+        args.tier, parse_int(args.seed, "--seed"), parse_int(args.size, "--size"), parse_int(args.views, "--views"),
+        args.out, bias_px=parse_float(args.bias_px, "--bias-px"),
+        datum_offset_m=parse_float(args.datum_offset_m, "--datum-offset-m"), progress=reporter)
+    return tile_outputs(args.out, scene)
+
+
+def tile_outputs(out_dir, scene: dict) -> dict:
+    """The result event's outputs for one tile: paths and the headline geometry."""
+    from pathlib import Path
+
+    out = Path(out_dir)
+    return {
+        "out": str(out), "scene": str(out / "scene.json"), "truth_dsm": str(out / "truth_dsm.tif"),
+        "views": [str(out / v["image"]) for v in scene["views"]],
+        "truth_views": [str(out / v["truth"]) for v in scene["views"]],
+        "tier": scene["tier"], "seed": scene["seed"], "split": scene["split"], "region": scene["region"],
+        "convergence_deg": [p["convergence_deg"] for p in scene["pairs"]],
+        "disparity_rate_px_per_m": [p["disparity_rate_px_per_m"] for p in scene["pairs"]],
+        "rpc_fit_max_px": max(v["rpc_fit"]["delivered"]["max_px"] for v in scene["views"]),
+    }

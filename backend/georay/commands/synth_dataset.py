@@ -1,0 +1,125 @@
+"""``georay synth-dataset``: many synthetic tiles in parallel, one folder each (DIR/<tier>_<seed>/)."""
+
+from __future__ import annotations
+
+NAME = "synth-dataset"
+HELP = "make many synthetic tiles in parallel processes (DIR/<tier>_<seed>/ each, progress merged)"
+
+MAX_TILES = 100_000
+
+
+def add_arguments(p):
+    p.add_argument("--tier", required=True, help="L1, L2 or L3")
+    p.add_argument("--seeds", required=True, help="inclusive seed range A-B (or one seed); seeds >= 9000 are held out")
+    p.add_argument("--out", required=True, help="output folder; each tile goes to OUT/<tier>_<seed>/")
+    p.add_argument("--size", default="512", help="image width and height in pixels (default 512)")
+    p.add_argument("--views", default="3", help="views per tile (default 3)")
+    p.add_argument("--workers", default=None, help="parallel processes (default: CPU count, at most 8)")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"A-B"`` (inclusive) or ``"N"`` → seeds; BadInput naming ``--seeds`` otherwise."""
+    from georay.errors import BadInput
+
+    parts = str(text).strip().split("-")
+    try:
+        if len(parts) == 1:
+            a = b = int(parts[0])
+        elif len(parts) == 2:
+            a, b = int(parts[0]), int(parts[1])
+        else:
+            raise ValueError
+    except ValueError:
+        raise BadInput(f"--seeds {text!r} is not a seed range: write A-B (inclusive, A <= B) or one seed") from None
+    if a < 0 or b < a:
+        raise BadInput(f"--seeds {text!r}: need 0 <= A <= B")
+    if b - a + 1 > MAX_TILES:
+        raise BadInput(f"--seeds {text!r}: {b - a + 1} tiles is more than {MAX_TILES} in one run")
+    return list(range(a, b + 1))
+
+
+class _QueueProgress:
+    """Progress of one tile in a worker, sent to the parent as (seed, fraction)."""
+
+    def __init__(self, queue, seed):
+        self.queue, self.seed = queue, seed
+
+    def progress(self, fraction, stage=""):
+        self.queue.put((self.seed, float(fraction)))
+
+
+def _make_tile(tier, seed, size, views, out_dir, queue):
+    from georay.synth import make_scene
+
+    progress = _QueueProgress(queue, seed) if queue is not None else None
+    scene = make_scene(tier, seed, size, views, out_dir, progress=progress)
+    return seed, scene["pairs"][0]["convergence_deg"] if scene["pairs"] else None
+
+
+def run(args, reporter):
+    import multiprocessing as mp
+    import os
+    import queue as queue_mod
+    import time
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from pathlib import Path
+
+    from georay.commands.synth import parse_int
+    from georay.errors import BadInput
+    from georay.synth.tiers import get_tier
+
+    tier = get_tier(args.tier).name
+    seeds = parse_seeds(args.seeds)
+    size, views = parse_int(args.size, "--size"), parse_int(args.views, "--views")
+    workers = parse_int(args.workers, "--workers") if args.workers is not None else min(os.cpu_count() or 1, 8)
+    if workers < 1:
+        raise BadInput(f"--workers {workers}: need at least 1")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise BadInput(f"--out {out}: the folder is not writable; choose another one")
+    dirs = {s: out / f"{tier}_{s}" for s in seeds}
+    t0 = time.monotonic()
+    done: dict[int, float] = {}
+    reporter.progress(0.0, f"{len(seeds)} tiles")
+    if workers == 1 or len(seeds) == 1:
+        for k, s in enumerate(seeds):
+            sub = reporter.stage(k / len(seeds), (k + 1) / len(seeds))
+            from georay.synth import make_scene
+
+            make_scene(tier, s, size, views, dirs[s], progress=sub)
+    else:
+        # workers start fresh (spawn) with single-threaded BLAS: N processes use N cores
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        ctx = mp.get_context("spawn")
+        with ctx.Manager() as manager:
+            q = manager.Queue()
+            with ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=ctx) as pool:
+                pending = {pool.submit(_make_tile, tier, s, size, views, str(dirs[s]), q) for s in seeds}
+                partial: dict[int, float] = {}
+                try:
+                    while pending:
+                        finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                        for f in finished:
+                            seed, _ = f.result()  # re-raises a worker's BadInput / error here
+                            done[seed] = 1.0
+                        while True:
+                            try:
+                                seed, frac = q.get_nowait()
+                            except queue_mod.Empty:
+                                break
+                            partial[seed] = frac
+                        total = sum(done.get(s, partial.get(s, 0.0)) for s in seeds)
+                        reporter.progress(total / len(seeds), f"{len(done)}/{len(seeds)} tiles")
+                except BaseException:
+                    for f in pending:
+                        f.cancel()
+                    raise
+    reporter.progress(1.0, "done")
+    return {"out": str(out), "tier": tier, "n_tiles": len(seeds), "tiles": [str(dirs[s]) for s in seeds],
+            "seconds": round(time.monotonic() - t0, 2),
+            "held_out": sum(1 for s in seeds if s >= 9000)}

@@ -1,0 +1,124 @@
+"""The SatGauge-synth tiers: where a tile lies, what it looks like and how it is imaged.
+
+- **L1** in-domain style: Mediterranean / volcanic-island peri-urban hills (houses with tiled
+  roofs, industrial sheds, vineyards, open-pit quarries), 0.5 m GSD (Pleiades-like), views from
+  one pass (along-track stereo), reference-to-source convergence around 30°.
+- **L2** another region style: arid highland (flat-roofed compounds with courtyards, terraced
+  fields, dry river beds, solar farms, quarries), 0.5 m GSD, views from different dates, weak
+  convergence 15–20°.
+- **L3** another sensor GSD (0.3 m, WorldView-3-like), dense city (towers up to ~80 m, street
+  grid, rivers, parking lots), strongly oblique views from different dates, convergence ~40°.
+
+Seeds below 9000 are for training and tuning; seeds 9000 and up are held out for evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from georay.errors import BadInput
+
+#: First held-out seed: seeds ≥ this are for evaluation only.
+HELD_OUT_SEED = 9000
+
+
+@dataclass(frozen=True)
+class Region:
+    """A place a tile can lie: centre (lon, lat) degrees, jitter (deg) and ellipsoidal base height."""
+
+    name: str
+    lon: float
+    lat: float
+    jitter_deg: float
+    base_h_m: tuple[float, float]  #: range of the terrain's base height above the ellipsoid (m)
+
+
+@dataclass(frozen=True)
+class Tier:
+    """Imaging and scene parameters of one tier.
+
+    Attributes:
+        name: ``L1``, ``L2`` or ``L3``.
+        style: scene style (``periurban``, ``arid``, ``city``).
+        regions: where tiles are drawn from.
+        gsd_m: nadir ground sample distance (m).
+        altitude_m: orbit altitude range (m).
+        ref_off_nadir_deg: off-nadir range of the reference view (view 0).
+        max_off_nadir_deg: largest off-nadir of any view.
+        convergence_deg: range of the convergence angle between the reference and each other view.
+        same_pass: all views from one orbit pass (along-track stereo) rather than different dates.
+        max_building_m: tallest building (m).
+        datum_systematic_m: the tier's fixed RPC-frame minus truth-frame height offset (m).
+        datum_random_m: standard deviation of the random part of the offset (m).
+    """
+
+    name: str
+    style: str
+    regions: tuple[Region, ...]
+    gsd_m: float
+    altitude_m: tuple[float, float]
+    ref_off_nadir_deg: tuple[float, float]
+    max_off_nadir_deg: float
+    convergence_deg: tuple[float, float]
+    same_pass: bool
+    max_building_m: float
+    datum_systematic_m: float
+    datum_random_m: float
+
+
+TIERS: dict[str, Tier] = {
+    "L1": Tier(
+        name="L1", style="periurban",
+        regions=(
+            Region("montpellier-fr", 3.86, 43.62, 0.06, (95.0, 160.0)),
+            Region("marseille-hinterland-fr", 5.45, 43.36, 0.06, (150.0, 350.0)),
+            Region("saint-paul-reunion", 55.33, -21.03, 0.03, (350.0, 800.0)),
+            Region("catania-it", 15.03, 37.56, 0.05, (150.0, 420.0)),
+        ),
+        gsd_m=0.5, altitude_m=(675e3, 694e3), ref_off_nadir_deg=(2.0, 12.0), max_off_nadir_deg=30.0,
+        convergence_deg=(27.0, 33.0), same_pass=True, max_building_m=22.0,
+        datum_systematic_m=1.2, datum_random_m=0.3,
+    ),
+    "L2": Tier(
+        name="L2", style="arid",
+        regions=(
+            Region("calama-cl", -68.92, -22.46, 0.05, (2270.0, 2500.0)),
+            Region("tucson-us", -110.95, 32.22, 0.08, (720.0, 950.0)),
+            Region("isfahan-ir", 51.66, 32.65, 0.08, (1540.0, 1640.0)),
+            Region("ouarzazate-ma", -6.91, 30.92, 0.06, (1130.0, 1300.0)),
+        ),
+        gsd_m=0.5, altitude_m=(600e3, 700e3), ref_off_nadir_deg=(0.0, 15.0), max_off_nadir_deg=25.0,
+        convergence_deg=(15.0, 20.0), same_pass=False, max_building_m=12.0,
+        datum_systematic_m=-1.5, datum_random_m=0.3,
+    ),
+    "L3": Tier(
+        name="L3", style="city",
+        regions=(
+            Region("jacksonville-us", -81.66, 30.33, 0.02, (-27.0, -18.0)),
+            Region("buenos-aires-ar", -58.40, -34.60, 0.03, (17.0, 35.0)),
+            Region("omaha-us", -95.94, 41.26, 0.03, (270.0, 310.0)),
+            Region("tokyo-jp", 139.74, 35.68, 0.03, (40.0, 70.0)),
+        ),
+        gsd_m=0.3, altitude_m=(610e3, 625e3), ref_off_nadir_deg=(12.0, 24.0), max_off_nadir_deg=34.0,
+        convergence_deg=(37.0, 43.0), same_pass=False, max_building_m=80.0,
+        datum_systematic_m=0.8, datum_random_m=0.3,
+    ),
+}
+
+
+def get_tier(name: str) -> Tier:
+    """The tier called ``name``; :class:`BadInput` naming ``--tier`` if there is none."""
+    tier = TIERS.get(str(name).upper()) if isinstance(name, str) else None
+    if tier is None:
+        raise BadInput(f"--tier {name!r} is not a tier: choose one of {', '.join(TIERS)}")
+    return tier
+
+
+def check_seed(seed) -> int:
+    """A non-negative integer seed; :class:`BadInput` naming ``--seed`` otherwise."""
+    if isinstance(seed, bool) or not isinstance(seed, (int,)) and not (hasattr(seed, "__index__")):
+        raise BadInput(f"--seed {seed!r} is not an integer")
+    seed = int(seed)
+    if seed < 0 or seed >= 2 ** 31:
+        raise BadInput(f"--seed {seed} is out of range: use 0 ≤ seed < 2^31 (seeds ≥ {HELD_OUT_SEED} are held out)")
+    return seed
