@@ -177,6 +177,22 @@ def test_wrong_rpcs_or_an_offset_view_change_the_output(model, scene):
     assert _spread_change(a, offset) > 100 * max(noise, 1e-6)
 
 
+def test_source_crops_of_different_sizes_are_padded_and_masked(model, scene):
+    """A crop cut short at an image border: zero padding, and its rays there see nothing."""
+    from georay.model.rays import Window
+
+    ref, (s1, s2) = crops(scene)
+    w1, w2 = scene["src_windows"]
+    short = Window(w2.col0, w2.row0, w2.width - 16, w2.height)
+    r = scene["rpcs"]
+    full = model.infer(ref, [s1, s2], r[0], r[1:], REF_WIN, [w1, w2], scene["bracket"])
+    cut = model.infer(ref, [s1, s2[:, :-16]], r[0], r[1:], REF_WIN, [w1, short], scene["bracket"])
+    assert cut["height_m"].shape == full["height_m"].shape and np.isfinite(cut["height_m"]).all()
+    assert np.abs(cut["height_m"] - full["height_m"]).max() > 1e-4  # the lost columns count
+    with pytest.raises(ValueError, match="source crop of shape"):
+        model.infer(ref, [s1, s2[:, :-16]], r[0], r[1:], REF_WIN, [w1, w2], scene["bracket"])
+
+
 # ------------------------------------------------------------------------------ heads and modes
 def test_forward_outputs_and_fusion_modes(model, scene):
     from georay.model.network import make_batch

@@ -202,3 +202,21 @@ def test_overfit_model_needs_the_right_rpcs(tiles, tmp_path):
     # the multi-view stream is where geometry acts; the overfit monocular branch softens the fused error
     assert mae["swapped/mv-only"] > 1.5 * mae["right/mv-only"], mae
     assert mae["swapped/learned"] > 1.1 * mae["right/learned"], mae
+
+
+def test_training_on_a_synth_tile(tmp_path):
+    """The real generator's folder format: RPC-frame bracket from scene.json's datum offset."""
+    scene_mod = pytest.importorskip("georay.synth.scene")
+    scene = scene_mod.make_scene("L1", 7, size_px=96, n_views=3, out_dir=tmp_path / "L1_7")
+    tile = load_tile(tmp_path / "L1_7")
+    assert tile.datum_offset_m == pytest.approx(scene["datum_offset_m"]["total"])
+    s = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=64, shift_p=0.0, bracket_jitter=0.0,
+                                          bracket_margin_m=(2.0, 2.0), bracket_widen=(1.0, 1.0)), 12, 2, seed=3)
+    spec = s.spec()
+    w = spec.ref_window
+    truth = tile.truth_view0[w.row0:w.row0 + w.height, w.col0:w.col0 + w.width]
+    lo, hi = np.nanpercentile(truth, [2, 98])
+    assert spec.bracket.centre_m == pytest.approx(0.5 * (lo + hi) + tile.datum_offset_m)
+    res = train(config(tmp_path / "L1_7", tmp_path / "run", steps=2, sampler={"ref_crop_px": 32, "src_crop_px": 64}))
+    lines = [json.loads(x) for x in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
+    assert res["steps"] == 2 and lines[-1]["C_trk_m"] <= 1e-4

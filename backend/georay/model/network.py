@@ -377,7 +377,7 @@ class GeoRayModel(nn.Module):
             fusion, datum: override the configured modes.
 
         Returns:
-            dict of tensors: ``height_m`` [B, Ho, Wo] float64 absolute (RPC frame);
+            dict of tensors: ``height_m`` [B, Ho, Wo] float64 absolute (= h_centre_m + height_rel_m);
             ``height_rel_m`` (relative to the bracket centre), ``sigma_m``, ``fusion_weight``,
             ``h_mv_rel_m`` (refined multi-view height), ``h_soft_rel_m`` (soft-argmin),
             ``sigma_mv_m``, ``h_mono_m`` (centred monocular relief), ``relief_mono_std``,
@@ -465,7 +465,9 @@ class GeoRayModel(nn.Module):
         Returns:
             numpy dict on the output grid [Ho, Wo] = (H, W) // stride, whose pixel (i, j) is the
             reference pixel (``cols[i, j]``, ``rows[i, j]``) of the full image: ``height_m``
-            (float64, metres, RPC frame), ``sigma_m``, ``fusion_weight``, ``h_mono_m`` (float32),
+            (float64, metres above the WGS84 ellipsoid; a trained datum head also removes the
+            systematic RPC-vs-truth offset it learnt), ``sigma_m`` (m, 1σ), ``fusion_weight``
+            (w of Eq. fusion), ``h_mono_m`` (centred monocular relief, m) (float32),
             ``valid`` (bool), ``cols``, ``rows`` (float64), and ``datum_rel_m`` (float).
         """
         if not isinstance(bracket, Bracket):

@@ -5,9 +5,12 @@ A tile folder holds ``view_0.tif``, ``view_1.tif``, ... (uint16, RPC tags), ``tr
 its ``seed``). Seeds ≥ 9000 are held out for evaluation and refused here.
 
 Height bracket for training (documented leakage, training only): the 2–98 % range of the
-crop's truth, widened by a random factor U(1.15, 1.5) plus a margin U(4, 12) m and moved by a
+crop's truth, moved into the RPC frame with the tile's datum offset from ``scene.json``
+(h_rpc = h_truth + offset; 0 when the file does not say), widened by a random factor U(1.15, 1.5) plus a margin U(4, 12) m and moved by a
 random fraction U(−0.15, 0.15) of its half-width, so the network learns to work with
-brackets of the looseness and offset a truth-free sweep gives at inference.
+brackets of the looseness and offset a truth-free sweep gives at inference. With probability
+``tile_bracket_p`` the range is the whole tile's instead of the crop's, as when a pipeline
+gives every window the bracket of the whole scene.
 
 δ-shift augmentation (seed Sec. III-D): with probability p every RPC height offset, the
 bracket and the truth move together by δ ~ U(−δ_max, δ_max).
@@ -40,6 +43,7 @@ class Tile:
     images: list[np.ndarray]
     rpcs: list[RPCModel]
     truth_view0: np.ndarray
+    datum_offset_m: float = 0.0
 
 
 def find_tiles(dirs: list[str | Path]) -> list[Path]:
@@ -62,12 +66,23 @@ def find_tiles(dirs: list[str | Path]) -> list[Path]:
     return found
 
 
-def tile_seed(path: Path) -> int:
+def _scene(path: Path) -> dict:
     try:
         scene = json.loads((Path(path) / "scene.json").read_text())
-        return int(scene["seed"])
+        int(scene["seed"])
+        return scene
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise BadInput(f"{path}/scene.json: unreadable or without a 'seed' ({exc})") from None
+
+
+def tile_seed(path: Path) -> int:
+    return int(_scene(path)["seed"])
+
+
+def datum_offset(scene: dict) -> float:
+    """RPC-frame minus truth-frame height (m) of a tile: ``datum_offset_m`` (a number or its ``total``)."""
+    d = scene.get("datum_offset_m", 0.0)
+    return float(d["total"] if isinstance(d, dict) else d)
 
 
 def load_tile(path: Path) -> Tile:
@@ -86,7 +101,8 @@ def load_tile(path: Path) -> Tile:
         truth = ds.read(1).astype(np.float64)
         nd = ds.nodata if ds.nodata is not None else NODATA
     truth[(truth == nd) | ~np.isfinite(truth)] = np.nan
-    return Tile(path, tile_seed(path), images, rpcs, truth)
+    scene = _scene(path)
+    return Tile(path, int(scene["seed"]), images, rpcs, truth, datum_offset(scene))
 
 
 @dataclass
@@ -100,7 +116,7 @@ class SampleSpec:
     bracket: Bracket
     ref_image: np.ndarray
     src_images: list[np.ndarray]
-    truth: np.ndarray  # [Ho, Wo] float64 absolute truth on the output grid, NaN = none
+    truth: np.ndarray  # [Ho, Wo] float64 absolute truth-frame height on the output grid, NaN = none
     delta_m: float = 0.0
     tile: str = ""
 
@@ -116,6 +132,7 @@ class SamplerConfig:
     bracket_widen: tuple[float, float] = (1.15, 1.5)
     bracket_margin_m: tuple[float, float] = (4.0, 12.0)
     bracket_jitter: float = 0.15
+    tile_bracket_p: float = 0.0
 
 
 def crop(image: np.ndarray, w: Window) -> np.ndarray:
@@ -160,7 +177,8 @@ class TileSampler:
                 break
         else:
             raise BadInput("could not find a training crop with enough valid truth")
-        lo, hi = np.nanpercentile(truth_full, [2, 98])
+        whole = rng.random() < cfg.tile_bracket_p
+        lo, hi = np.nanpercentile(tile.truth_view0 if whole else truth_full, [2, 98]) + tile.datum_offset_m
         half = 0.5 * (hi - lo) * rng.uniform(*cfg.bracket_widen) + rng.uniform(*cfg.bracket_margin_m)
         centre = 0.5 * (lo + hi) + rng.uniform(-cfg.bracket_jitter, cfg.bracket_jitter) * half
         bracket = Bracket(centre - half, centre + half)
