@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import rasterio
+from rasterio.transform import RPCTransformer
 
 from georay.cli import main
 from georay.errors import BadInput
@@ -67,6 +68,12 @@ def test_outputs_follow_the_contract(l1):
         assert 0 < image.min() and image.max() <= 4095 and image.std() > 5
         model = load_rpc(out / f"view_{k}.tif")
         np.testing.assert_allclose(model.row_num, RPCModel.from_gdal_dict(tags).row_num)
+        lon, lat, h = _truth_points(out, scene, 20, np.random.default_rng(k))
+        with rasterio.open(out / f"view_{k}.tif") as ds, RPCTransformer(ds.rpcs) as gdal:
+            rows, cols = gdal.rowcol(lon, lat, zs=h, op=lambda x: x)  # GDAL's own RPC transformer
+        c, r = model.project(lon, lat, h)
+        np.testing.assert_allclose(np.array(cols), c, atol=1e-6)
+        np.testing.assert_allclose(np.array(rows), r, atol=1e-6)
         with rasterio.open(out / f"truth_view_{k}.tif") as ds:
             assert ds.dtypes == ("float32",) and ds.crs is None and ds.nodata == -9999
             assert (ds.width, ds.height) == (96, 96)

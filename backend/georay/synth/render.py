@@ -286,7 +286,7 @@ def sun_visibility(z: np.ndarray, cell_m: float, azimuth_grid_deg: float, elevat
 def sky_openness(z: np.ndarray, cell_m: float) -> np.ndarray:
     """Sky-light factor in (0, 1]: lower in streets, courtyards and pits than on roofs and hills."""
     out = np.ones_like(z, dtype=np.float64)
-    for radius_m, depth_m in ((2.0, 3.0), (8.0, 10.0), (25.0, 30.0)):
+    for radius_m, depth_m in ((2.0, 5.0), (8.0, 16.0), (25.0, 45.0)):
         blur = ndimage.gaussian_filter(z, radius_m / cell_m, mode="nearest")
         out *= 1.0 / (1.0 + np.maximum(blur - z, 0.0) / depth_m)
     return out.astype(np.float32)
@@ -334,7 +334,7 @@ def draw_radiometry(rng: np.random.Generator, n_views: int, same_pass: bool) -> 
     between dates than within one pass)."""
     gain = rng.uniform(1300, 2000)
     haze = rng.uniform(15, 60)
-    sky = rng.uniform(0.12, 0.25)
+    sky = rng.uniform(0.22, 0.38)  # diffuse sky (and neighbour-reflected) light over direct sun
     spread = 0.03 if same_pass else 0.12
     out = []
     for _ in range(n_views):

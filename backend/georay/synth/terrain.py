@@ -609,7 +609,7 @@ def _tree(rng, cv: _Canvas, cx, cy, radius_m, height_m, allow_busy: bool = False
     lumps = 1.0 + 0.12 * np.sin(X * 2.3 + rng.uniform(0, 6)) * np.sin(Y * 2.1 + rng.uniform(0, 6))
     z = base + crown_base + (height_m - crown_base) * np.sqrt(np.clip(1.0 - d2, 0, 1)) * lumps
     cv.objects[win] = np.where(m, np.maximum(cv.objects[win], z), cv.objects[win])
-    cv.paint(m, rng.uniform(0.045, 0.09), 0.45, TREE, win)
+    cv.paint(m, rng.uniform(0.06, 0.11), 0.45, TREE, win)
     cv.counts["trees"] += 1
 
 
@@ -651,19 +651,28 @@ def _parcels(rng, cv: _Canvas, n: int, kinds: list[str]) -> np.ndarray:
             base = rng.uniform(0.12, 0.28)
             alb = base * (1 + 0.25 * np.sin(along * 2 * np.pi / period))
             cv.paint(m, alb.astype(np.float32), 0.12, CROP)
-        elif kind in ("vineyard", "orchard"):
-            period = rng.uniform(2.2, 3.0) if kind == "vineyard" else rng.uniform(5.0, 7.0)
+        elif kind == "vineyard":  # trellised rows every 2.2-3 m: a strongly repetitive pattern
+            period = rng.uniform(2.2, 3.0)
             phase = (along / period) % 1.0
-            row = np.abs(phase - 0.5) < (0.18 if kind == "vineyard" else 0.3)
-            soil = rng.uniform(0.22, 0.32)
-            cv.paint(m, np.where(row, 0.08, soil).astype(np.float32), 0.15, CROP)
-            h = 1.4 if kind == "vineyard" else 3.0
-            profile = h * np.clip(1 - np.abs(phase - 0.5) / 0.2, 0, 1) ** 0.5
-            if kind == "orchard":
-                across = (-cv.X * np.sin(ang) + cv.Y * np.cos(ang)) / period % 1.0
-                profile = profile * (np.abs(across - 0.5) < 0.3)
-            cv.objects = np.where(m & (profile > 0.05), np.maximum(cv.objects, cv.ground + profile), cv.objects)
-            cv.label[m & (profile > 0.05)] = TREE
+            row = np.abs(phase - 0.5) < 0.18
+            cv.paint(m, np.where(row, 0.09, rng.uniform(0.22, 0.32)).astype(np.float32), 0.2, CROP)
+            profile = 1.4 * np.clip(1 - np.abs(phase - 0.5) / 0.2, 0, 1) ** 0.5
+            rows = m & (profile > 0.05)
+            cv.objects = np.where(rows, np.maximum(cv.objects, cv.ground + profile), cv.objects)
+            cv.label[rows] = TREE
+        elif kind == "orchard":  # round crowns on a square lattice
+            period = rng.uniform(5.0, 7.0)
+            across = -cv.X * np.sin(ang) + cv.Y * np.cos(ang)
+            da = (along / period) % 1.0 - 0.5
+            db = (across / period) % 1.0 - 0.5
+            radius = rng.uniform(0.25, 0.38)  # crown radius, fraction of the spacing
+            d2 = (da * da + db * db) / radius ** 2
+            h = rng.uniform(2.5, 4.5)
+            crown = m & (d2 < 1.0)
+            cv.paint(m, rng.uniform(0.2, 0.3), 0.2, SOIL)
+            cv.paint(crown, rng.uniform(0.07, 0.11), 0.4, TREE)
+            profile = 0.4 * h + 0.6 * h * np.sqrt(np.clip(1.0 - d2, 0, 1))
+            cv.objects = np.where(crown, np.maximum(cv.objects, cv.ground + profile), cv.objects)
     return pid
 
 
@@ -708,9 +717,9 @@ def _solar_farm(rng, cv: _Canvas) -> None:
 def _gullies(rng, cv: _Canvas) -> None:
     """Dry river beds: thin meandering channels of bright sand cut a few metres deep."""
     n = spectral_noise(rng, cv.X.shape, cv.cell, 3.2, 40.0)
-    width = rng.uniform(0.06, 0.12)
+    width = rng.uniform(0.08, 0.15)
     bed = np.abs(n) < width
-    depth = rng.uniform(1.5, 4.0) * np.clip(1 - np.abs(n) / width, 0, 1) ** 0.5
+    depth = rng.uniform(1.0, 3.0) * np.clip((width - np.abs(n)) / (0.4 * width), 0, 1)  # flat sandy floor
     cv.ground = cv.ground - np.where(bed, depth, 0.0)
     cv.paint(bed & ~cv.busy, rng.uniform(0.38, 0.5), 0.1, SOIL)
 
