@@ -139,6 +139,18 @@ def test_delivered_rpc_carries_the_recorded_bias(l1):
     assert relative[0] != relative[1]
 
 
+def test_bias_and_datum_options(tmp_path):
+    scene = make_scene("L1", 2, 48, 2, tmp_path, bias_px=0.0, datum_offset_m=5.0)
+    d = scene["datum_offset_m"]
+    assert d["systematic"] == 5.0 and abs(d["total"] - 5.0) <= 2 * TIERS["L1"].datum_random_m
+    lon, lat, h = _truth_points(tmp_path, scene, 50, np.random.default_rng(3))
+    for k, rpc in enumerate(scene_unbiased_rpcs(scene)):
+        assert ImageBias.from_dict(scene["views"][k]["bias"]["total"]).is_zero()
+        c0, r0 = rpc.project(lon, lat, h + d["total"])
+        c1, r1 = load_rpc(tmp_path / f"view_{k}.tif").project(lon, lat, h + d["total"])
+        assert np.hypot(c1 - c0, r1 - r0).max() < 0.01
+
+
 def test_rpc_fit_fails_a_wrong_camera():
     """The fit check is not vacuous: an RPC of one view does not fit another."""
     tier = TIERS["L1"]

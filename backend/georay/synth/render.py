@@ -345,7 +345,7 @@ def draw_radiometry(rng: np.random.Generator, n_views: int, same_pass: bool) -> 
             sky_fraction=float(np.clip(sky * rng.uniform(1 - spread, 1 + spread), 0.05, 0.4)),
             shot_noise=float(rng.uniform(0.3, 0.6)),
             read_noise_dn=float(rng.uniform(1.5, 3.0)),
-            psf_sigma_px=float(rng.uniform(0.35, 0.5)),
+            psf_sigma_px=float(rng.uniform(0.45, 0.65)),  # MTF at Nyquist ~0.1-0.25, as in VHR optics
         ))
     return out
 

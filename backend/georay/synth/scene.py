@@ -167,7 +167,7 @@ def _write_json(path: Path, obj: dict) -> None:
         tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n", encoding="utf-8")
 
 
-def make_scene(tier: str, seed: int, size_px: int = 512, n_views: int = 3, out_dir=".", bias_px: float | None = None,
+def make_scene(tier: str, seed: int, size_px: int, n_views: int, out_dir, bias_px: float | None = None,
                datum_offset_m: float | None = None, progress=None, markers=None) -> dict:
     """Make one synthetic tile and write it to ``out_dir``.
 
@@ -191,6 +191,9 @@ def make_scene(tier: str, seed: int, size_px: int = 512, n_views: int = 3, out_d
     """
     tier, seed, size_px, n_views = _check_inputs(tier, seed, size_px, n_views, bias_px, datum_offset_m)
     out = _prepare_out_dir(out_dir)
+    stale = out / SCENE_FILE
+    if stale.exists():  # a folder being rewritten must not look finished until it is
+        stale.unlink()
     with single_threaded_blas():
         return _make(tier, seed, size_px, n_views, out, bias_px, datum_offset_m, progress, markers)
 
