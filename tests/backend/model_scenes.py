@@ -70,9 +70,18 @@ def render(rpc: RPCModel, size: int, centre, seed: int):
 
 def make_tile(out_dir, seed: int = 0, size: int = 96) -> Path:
     """Write a 3-view tile (view_i.tif with RPC tags, truth_view_0.tif, scene.json) to ``out_dir``."""
+    import warnings
+
+    from rasterio.errors import NotGeoreferencedWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)  # images carry RPCs, truth is on their grid
+        return _write_tile(Path(out_dir), seed, size)
+
+
+def _write_tile(out: Path, seed: int, size: int) -> Path:
     import rasterio
 
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rpcs, centre = cameras(size)
     for i, rpc in enumerate(rpcs):

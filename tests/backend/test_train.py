@@ -70,7 +70,7 @@ def test_delta_shift_moves_rpcs_bracket_and_truth_together(tiles):
     assert all(r.h_off - tile.rpcs[1].h_off == pytest.approx(d, abs=1e-12) for r in spec.src_rpcs)
     w = spec.ref_window
     truth = tile.truth_view0[w.row0:w.row0 + w.height, w.col0:w.col0 + w.width]
-    truth = truth.reshape(16, 2, 16, 2).mean(axis=(1, 3))
+    truth = truth.astype(np.float64).reshape(16, 2, 16, 2).mean(axis=(1, 3))
     assert np.allclose(spec.truth - truth, d, atol=1e-9, equal_nan=True)
     # the bracket (drawn without the shift, then shifted) contains the shifted truth
     assert spec.bracket.lo_m < np.nanmin(spec.truth) and np.nanmax(spec.truth) < spec.bracket.hi_m

@@ -36,7 +36,8 @@ NODATA = -9999.0
 
 @dataclass
 class Tile:
-    """One synthetic tile in memory: images [H, W] uint16, their RPCs, view-0 truth (NaN = none)."""
+    """One synthetic tile in memory: images [H, W] uint16, their RPCs, view-0 truth [H, W] float32
+    (metres, truth frame, NaN = none), and the RPC-frame minus truth-frame offset (m)."""
 
     path: Path
     seed: int
@@ -86,11 +87,21 @@ def datum_offset(scene: dict) -> float:
 
 
 def load_tile(path: Path) -> Tile:
+    """Read a tile folder (all views, their RPCs, the view-0 truth, the datum offset)."""
+    import warnings
+
+    from rasterio.errors import NotGeoreferencedWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)  # views carry RPCs, not a geotransform
+        return _load_tile(Path(path))
+
+
+def _load_tile(path: Path) -> Tile:
     import rasterio
 
     from georay.rpc_io import load_rpc
 
-    path = Path(path)
     views = sorted(path.glob("view_*.tif"), key=lambda p: int(p.stem.split("_")[1]))
     images, rpcs = [], []
     for v in views:
@@ -98,7 +109,7 @@ def load_tile(path: Path) -> Tile:
             images.append(ds.read(1))
         rpcs.append(load_rpc(v))
     with rasterio.open(path / "truth_view_0.tif") as ds:
-        truth = ds.read(1).astype(np.float64)
+        truth = ds.read(1).astype(np.float32)  # the file's own precision; tiles stay in memory
         nd = ds.nodata if ds.nodata is not None else NODATA
     truth[(truth == nd) | ~np.isfinite(truth)] = np.nan
     scene = _scene(path)
@@ -178,13 +189,14 @@ class TileSampler:
         else:
             raise BadInput("could not find a training crop with enough valid truth")
         whole = rng.random() < cfg.tile_bracket_p
-        lo, hi = np.nanpercentile(tile.truth_view0 if whole else truth_full, [2, 98]) + tile.datum_offset_m
+        lo, hi = np.nanpercentile((tile.truth_view0 if whole else truth_full).astype(np.float64), [2, 98])
+        lo, hi = lo + tile.datum_offset_m, hi + tile.datum_offset_m
         half = 0.5 * (hi - lo) * rng.uniform(*cfg.bracket_widen) + rng.uniform(*cfg.bracket_margin_m)
         centre = 0.5 * (lo + hi) + rng.uniform(-cfg.bracket_jitter, cfg.bracket_jitter) * half
         bracket = Bracket(centre - half, centre + half)
         src_ids = sorted(rng.choice(np.arange(1, len(tile.images)), cfg.num_views - 1, replace=False).tolist())
         ref_win = Window(col0, row0, s, s)
-        truth = block_mean(truth_full, self.stride)
+        truth = block_mean(truth_full.astype(np.float64), self.stride)
         ref_rpc, src_rpcs = tile.rpcs[0], [tile.rpcs[i] for i in src_ids]
         delta = float(rng.uniform(-cfg.shift_max_m, cfg.shift_max_m)) if rng.random() < cfg.shift_p else 0.0
         if delta:
