@@ -132,11 +132,21 @@ def bilinear_stack(fields: np.ndarray, u, v) -> np.ndarray:
 
 
 class HeightField:
-    """A DSM ready for ray casting: heights plus a dilated block-maximum map."""
+    """A DSM ready for ray casting: heights plus dilated block-maximum maps at two scales.
 
-    def __init__(self, height_m: np.ndarray, block: int = 8):
+    The coarse map (``skip_block`` cells) lets a ray skip empty air in long steps; the fine map
+    (``block`` cells) selects the short segments that are searched sample by sample.
+    """
+
+    def __init__(self, height_m: np.ndarray, block: int = 6, skip_block: int = 32):
         self.z = np.ascontiguousarray(height_m, dtype=np.float64)
         self.block = block
+        self.skip_block = skip_block
+        self._maps = {b: self._block_max(b) for b in (block, skip_block)}
+        self.z_min = float(self.z.min())
+        self.z_max = float(self.z.max())
+
+    def _block_max(self, block: int) -> np.ndarray:
         ny, nx = self.z.shape
         nby, nbx = -(-ny // block), -(-nx // block)
         pad = np.full((nby * block + 1, nbx * block + 1), -np.inf)
@@ -144,23 +154,44 @@ class HeightField:
         # a block's max includes its +1 neighbours (bilinear cells reach one beyond the block)
         m = np.maximum.reduce([pad[a:a + nby * block, b:b + nbx * block] for a in (0, 1) for b in (0, 1)])
         m = m.reshape(nby, block, nbx, block).max(axis=(1, 3))
-        self.block_max = ndimage.maximum_filter(m, size=3, mode="constant", cval=-np.inf)
-        self.z_min = float(self.z.min())
-        self.z_max = float(self.z.max())
+        return ndimage.maximum_filter(m, size=3, mode="constant", cval=-np.inf)
 
-    def max_near(self, u, v) -> np.ndarray:
-        """Upper bound of the surface within ``block − 2`` cells of (u, v)."""
-        nby, nbx = self.block_max.shape
-        bi = np.floor(v / self.block)
-        bj = np.floor(u / self.block)
+    def max_near(self, u, v, block: int | None = None) -> np.ndarray:
+        """Upper bound of the surface within ``block − 2`` cells of (u, v) (default: the fine block)."""
+        block = block or self.block
+        bm = self._maps[block]
+        nby, nbx = bm.shape
+        bi = np.floor(v / block)
+        bj = np.floor(u / block)
         inside = (bi >= 0) & (bj >= 0) & (bi < nby) & (bj < nbx)
         bi = np.clip(bi, 0, nby - 1).astype(np.intp)
         bj = np.clip(bj, 0, nbx - 1).astype(np.intp)
-        return np.where(inside, self.block_max[bi, bj], -np.inf)
+        return np.where(inside, bm[bi, bj], -np.inf)
+
+
+def _skip_empty_air(field: HeightField, rays: RayField, coef: np.ndarray, speed: np.ndarray,
+                    h_top: float, h_bot: float) -> np.ndarray:
+    """Per ray, the height where the first coarse segment that may meet the surface begins
+    (everything above it is provably empty); ``h_bot`` for rays that never come near it."""
+    n = coef.shape[1]
+    reach = field.skip_block - 2
+    step = np.minimum(reach / np.maximum(speed, 1e-12), 4 * (h_top - h_bot))
+    start = np.full(n, h_bot)
+    h_cur = np.full(n, h_top)
+    active = np.arange(n)
+    while active.size:
+        hc = h_cur[active]
+        hn = np.maximum(hc - step[active], h_bot)
+        m = field.max_near(*rays.at(coef[:, active], hc), block=field.skip_block)
+        near = hn <= m
+        start[active[near]] = hc[near]
+        h_cur[active] = hn
+        active = active[~near & (hn > h_bot)]
+    return start
 
 
 def cast_rays(field: HeightField, rays: RayField, coef: np.ndarray, refine_steps: int = 6,
-              max_step_m: float = 6.0):
+              max_step_m: float = 6.0, samples_per_cell: int = 3):
     """First intersection of lines of sight with the DSM surface, from above.
 
     Args:
@@ -169,6 +200,8 @@ def cast_rays(field: HeightField, rays: RayField, coef: np.ndarray, refine_steps
         coef: [6, N] ray coefficients (see :meth:`RayField.coefficients`).
         refine_steps: bisection steps on the bracketed crossing (then one secant step).
         max_step_m: longest coarse step in height (keeps brackets of steep rays short).
+        samples_per_cell: fine-search samples per cell of horizontal travel; features thinner
+            than 1/samples_per_cell cell can be grazed unseen.
 
     Returns:
         (h, u, v): [N] hit height (m, NaN where the ray leaves the grid without a hit) and the
@@ -179,12 +212,12 @@ def cast_rays(field: HeightField, rays: RayField, coef: np.ndarray, refine_steps
     speed = np.hypot(coef[1], coef[4])  # cells per metre of height
     reach = field.block - 2
     dh_coarse = np.minimum(reach / np.maximum(speed, 1e-12), max_step_m)
-    n_fine = 2 * reach + 2  # samples every half cell (or closer) within a segment
-    h_cur = np.full(n, h_top)
+    n_fine = samples_per_cell * reach + 2  # samples every 1/samples_per_cell cell (or closer) in a segment
+    h_cur = _skip_empty_air(field, rays, coef, speed, h_top, h_bot)
     hit = np.full(n, np.nan)
     lo = np.full(n, np.nan)  # bracket: above the surface
     hi = np.full(n, np.nan)  # bracket: on or below it
-    active = np.arange(n)
+    active = np.flatnonzero(h_cur > h_bot)
     while active.size:
         c = coef[:, active]
         hc = h_cur[active]

@@ -408,8 +408,32 @@ def _houses(rng, cv: _Canvas, n: int, orient: list[float], max_h: float, road_di
         w = rng.uniform(7, 11)
         boxes = _footprint(rng, *p, th, w * rng.uniform(1.2, 1.8), w, rng.uniform() < 0.35)
         tile = rng.uniform(0.13, 0.24) if rng.uniform() < 0.8 else rng.uniform(0.3, 0.4)
-        _stamp_building(cv, boxes, th, rng.uniform(2.8, 6.5), roof, w * np.tan(np.radians(rng.uniform(18, 32))) / 2,
-                        tile, 0.1, rng)
+        built = _stamp_building(cv, boxes, th, rng.uniform(2.8, 6.5), roof,
+                                w * np.tan(np.radians(rng.uniform(18, 32))) / 2, tile, 0.1, rng)
+        if built and rng.uniform() < 0.25:
+            _pool(rng, cv, boxes[0], th)
+
+
+def _pool(rng, cv: _Canvas, house: Box, theta: float) -> None:
+    """A garden swimming pool beside a house: small, flat, uniform water below a paved rim."""
+    side = 1.0 if rng.uniform() < 0.5 else -1.0
+    off = house.half_w + rng.uniform(3.5, 6.0)
+    px, py = _local_to_world(house.cx, house.cy, theta, rng.uniform(-0.3, 0.3) * house.half_l, side * off)
+    hl, hw = rng.uniform(3.0, 5.0), rng.uniform(1.5, 2.5)
+    frame = _local_frame(cv, px, py, theta, np.hypot(hl, hw) + 2.0)
+    if frame is None:
+        return
+    win, lx, ly = frame
+    rim = (np.abs(lx) <= hl + 1.0) & (np.abs(ly) <= hw + 1.0)
+    if np.any(cv.busy[win] & rim):
+        return
+    water = (np.abs(lx) <= hl) & (np.abs(ly) <= hw)
+    cv.paint(rim, rng.uniform(0.4, 0.55), 0.05, PAVED, win)
+    cv.paint(water, rng.uniform(0.09, 0.14), 0.02, WATER, win)
+    level = float(cv.ground[win][rim].min())
+    cv.ground[win] = np.where(rim, level, cv.ground[win])
+    cv.ground[win] = np.where(water, level - 0.3, cv.ground[win])
+    cv.busy[win] |= rim
 
 
 def _sheds(rng, cv: _Canvas, n: int, orient: list[float]) -> None:
@@ -512,13 +536,36 @@ def _city_blocks(rng, cv: _Canvas, max_h: float) -> None:
             if not (x0 - 60 < wx < x1 + 60 and y0 - 60 < wy < y1 + 60):
                 continue
             _fill_block(rng, cv, (a0, a1, b0, b1), th, max_h, downtown)
-    # street trees along some sidewalks
-    for _ in range(int(cv.X.size * cv.cell ** 2 / 150)):
-        p = (rng.uniform(x0, x1), rng.uniform(y0, y1))
-        i = int((cv.Y[0, 0] - p[1]) / cv.cell)
-        j = int((p[0] - cv.X[0, 0]) / cv.cell)
-        if 0 <= i < cv.ny and 0 <= j < cv.nx and sidewalk[i, j] and rng.uniform() < 0.5:
-            _tree(rng, cv, p[0], p[1], rng.uniform(2.0, 4.0), rng.uniform(6, 12), allow_busy=True)
+    _street_furniture(rng, cv, th, gx, gy, street_w)
+
+
+def _street_furniture(rng, cv: _Canvas, th: float, gx, gy, street_w: float) -> None:
+    """Cars parked along the kerbs and trees along the pavements of every street."""
+    x0, x1, y0, y1 = cv.extent
+    half = 0.5 * np.hypot(x1 - x0, y1 - y0)
+    for lines, cross, along_axis in ((gx, gy, 1), (gy, gx, 0)):
+        for g in lines:
+            for side in (-1.0, 1.0):
+                kerb = g + side * (street_w / 2 - 1.3)
+                walk = g + side * (street_w / 2 + 1.2)
+                t = -half + rng.uniform(0, 6)
+                while t < half:
+                    near_crossing = np.min(np.abs(cross - t)) < street_w / 2 + 4
+                    a, b = (kerb, t) if along_axis == 1 else (t, kerb)
+                    px, py = _local_to_world(0.0, 0.0, th, a, b)
+                    if x0 < px < x1 and y0 < py < y1 and not near_crossing and rng.uniform() < 0.55:
+                        i = int((cv.Y[0, 0] - py) / cv.cell)
+                        j = int((px - cv.X[0, 0]) / cv.cell)
+                        if cv.label[i, j] == ROAD:
+                            heading = th + (np.pi / 2 if along_axis == 1 else 0.0)
+                            _stamp_box_object(cv, px, py, heading, 2.2, 0.9, cv.ground[i, j] + rng.uniform(1.35, 1.6),
+                                              float(rng.choice([0.04, 0.08, 0.2, 0.35, 0.55, 0.7])), CAR)
+                            cv.counts["cars"] += 1
+                    a, b = (walk, t) if along_axis == 1 else (t, walk)
+                    tx, ty = _local_to_world(0.0, 0.0, th, a, b)
+                    if x0 < tx < x1 and y0 < ty < y1 and not near_crossing and rng.uniform() < 0.12:
+                        _tree(rng, cv, tx, ty, rng.uniform(2.0, 3.5), rng.uniform(6, 11), allow_busy=True)
+                    t += rng.uniform(5.6, 6.6)
 
 
 def _local_to_world(wx, wy, theta, ox, oy):
