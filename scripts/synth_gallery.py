@@ -5,7 +5,7 @@ truth DSM (elevation colours over a hillshade) and the truth-view height map of 
 row shows the Pleiades pair of ``../shared/data`` (central 512 × 512 px crops, 0.5 m, the same
 ground scale as L1/L2) and the S2P DSM made from it.
 
-    .venv/bin/python scripts/synth_gallery.py [--out synth_gallery.png] [--size 512] [--seed 1]
+    .venv/bin/python scripts/synth_gallery.py [--out demo-output/synth_gallery.png] [--size 512] [--seed 1]
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _dsm_rgb(z: np.ndarray, cell_m: float) -> np.ndarray:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="synth_gallery.png")
+    ap.add_argument("--out", default=str(ROOT / "demo-output" / "synth_gallery.png"))
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tiles", default=None, help="keep the tiles in this folder (default: a temporary one)")
@@ -101,9 +101,9 @@ def main():
                 ax.imshow(data, cmap="terrain", interpolation="nearest")
             else:
                 ax.imshow(_stretch(data), cmap="gray", interpolation="nearest")
-            ax.set_title(label, fontsize=12)
-        axes[r, 0].set_title(f"{title}\n{panels[0][1]}", fontsize=12, loc="left")
+            ax.set_title(f"{title}\n{label}" if c == 0 else label, fontsize=12, loc="left" if c == 0 else "center")
     fig.subplots_adjust(left=0.01, right=0.99, top=0.97, bottom=0.01, wspace=0.03, hspace=0.15)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=60)
     print(f"wrote {args.out} (tiles in {work})")
 
