@@ -306,6 +306,10 @@ def test_frozen_vit_with_lora_from_a_local_file(scene, tmp_path):
     assert torch.allclose(m.backbone.vit.forward_features(x), vit.forward_features(x), atol=1e-6)
     out = run(m.eval(), scene)
     assert out["height_m"].shape == (16, 16) and np.isfinite(out["height_m"]).all()
+    # equivariance is structural: it holds with this backbone too
+    d = 5.5
+    moved = run(m, scene, rpcs=[r.shifted_height(d) for r in scene["rpcs"]], bracket=scene["bracket"].shifted(d))
+    assert np.abs(moved["height_m"] - out["height_m"] - d).max() <= 1e-4
     # the checkpoint keeps adapters and heads, not the pretrained weights (those stay in their file)
     path = save_model(m, tmp_path / "vit_model.safetensors")
     from safetensors import safe_open
