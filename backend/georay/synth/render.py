@@ -398,7 +398,7 @@ class ShadingMaps:
         key = id(lit)
         if getattr(self, "_stack_key", None) != key:
             self._stack = np.ascontiguousarray(np.stack(
-                [self.albedo, self.texture_amp, *self.normals, self.openness, lit], axis=-1).astype(np.float64))
+                [self.albedo, self.texture_amp, *self.normals, self.openness, lit], axis=-1).astype(np.float32))
             self._stack_key = key
         return self._stack
 

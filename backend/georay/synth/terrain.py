@@ -679,47 +679,49 @@ def _parcels(rng, cv: _Canvas, n: int, kinds: list[str]) -> np.ndarray:
     seeds = np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)], 1)
     _, pid = cKDTree(seeds).query(np.stack([cv.X.ravel(), cv.Y.ravel()], 1))
     pid = pid.reshape(cv.X.shape)
-    free = ~cv.busy
-    for k in range(n):
-        m = (pid == k) & free
+    for k, win in enumerate(ndimage.find_objects(pid + 1)):
+        if win is None:
+            continue
+        m = (pid[win] == k) & ~cv.busy[win]
         if m.sum() < 10:
             continue
         kind = kinds[int(rng.integers(len(kinds)))]
         ang = rng.uniform(0, np.pi)
-        along = cv.X * np.cos(ang) + cv.Y * np.sin(ang)
+        X, Y = cv.X[win], cv.Y[win]
+        along = X * np.cos(ang) + Y * np.sin(ang)
         if kind == "grass":
-            cv.paint(m, rng.uniform(0.1, 0.2), 0.3, GRASS)
+            cv.paint(m, rng.uniform(0.1, 0.2), 0.3, GRASS, win)
         elif kind == "dry":
-            cv.paint(m, rng.uniform(0.22, 0.32), 0.2, GRASS)
+            cv.paint(m, rng.uniform(0.22, 0.32), 0.2, GRASS, win)
         elif kind == "soil":
-            cv.paint(m, rng.uniform(0.18, 0.3), 0.2, SOIL)
+            cv.paint(m, rng.uniform(0.18, 0.3), 0.2, SOIL, win)
         elif kind == "crop":
             period = rng.uniform(0.8, 3.0)
             base = rng.uniform(0.12, 0.28)
             alb = base * (1 + 0.25 * np.sin(along * 2 * np.pi / period))
-            cv.paint(m, alb.astype(np.float32), 0.12, CROP)
+            cv.paint(m, alb.astype(np.float32), 0.12, CROP, win)
         elif kind == "vineyard":  # trellised rows every 2.2-3 m: a strongly repetitive pattern
             period = rng.uniform(2.2, 3.0)
             phase = (along / period) % 1.0
             row = np.abs(phase - 0.5) < 0.18
-            cv.paint(m, np.where(row, 0.09, rng.uniform(0.22, 0.32)).astype(np.float32), 0.2, CROP)
+            cv.paint(m, np.where(row, 0.09, rng.uniform(0.22, 0.32)).astype(np.float32), 0.2, CROP, win)
             profile = 1.4 * np.clip(1 - np.abs(phase - 0.5) / 0.2, 0, 1) ** 0.5
             rows = m & (profile > 0.05)
-            cv.objects = np.where(rows, np.maximum(cv.objects, cv.ground + profile), cv.objects)
-            cv.label[rows] = TREE
+            cv.objects[win] = np.where(rows, np.maximum(cv.objects[win], cv.ground[win] + profile), cv.objects[win])
+            cv.label[win][rows] = TREE
         elif kind == "orchard":  # round crowns on a square lattice
             period = rng.uniform(5.0, 7.0)
-            across = -cv.X * np.sin(ang) + cv.Y * np.cos(ang)
+            across = -X * np.sin(ang) + Y * np.cos(ang)
             da = (along / period) % 1.0 - 0.5
             db = (across / period) % 1.0 - 0.5
             radius = rng.uniform(0.25, 0.38)  # crown radius, fraction of the spacing
             d2 = (da * da + db * db) / radius ** 2
             h = rng.uniform(2.5, 4.5)
             crown = m & (d2 < 1.0)
-            cv.paint(m, rng.uniform(0.2, 0.3), 0.2, SOIL)
-            cv.paint(crown, rng.uniform(0.07, 0.11), 0.4, TREE)
+            cv.paint(m, rng.uniform(0.2, 0.3), 0.2, SOIL, win)
+            cv.paint(crown, rng.uniform(0.07, 0.11), 0.4, TREE, win)
             profile = 0.4 * h + 0.6 * h * np.sqrt(np.clip(1.0 - d2, 0, 1))
-            cv.objects = np.where(crown, np.maximum(cv.objects, cv.ground + profile), cv.objects)
+            cv.objects[win] = np.where(crown, np.maximum(cv.objects[win], cv.ground[win] + profile), cv.objects[win])
     return pid
 
 
