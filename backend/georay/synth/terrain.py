@@ -425,7 +425,7 @@ def _pool(rng, cv: _Canvas, house: Box, theta: float) -> None:
         return
     win, lx, ly = frame
     rim = (np.abs(lx) <= hl + 1.0) & (np.abs(ly) <= hw + 1.0)
-    if np.any(cv.busy[win] & rim):
+    if not rim.any() or np.any(cv.busy[win] & rim):  # clipped at the tile edge, or no room
         return
     water = (np.abs(lx) <= hl) & (np.abs(ly) <= hw)
     cv.paint(rim, rng.uniform(0.4, 0.55), 0.05, PAVED, win)
