@@ -30,8 +30,8 @@ LABEL_EXPRESSION = "\"id\" || ': ' || format_number(\"height_m\", 2) || ' m'"
 
 def _style(layer):
     symbol = QgsMarkerSymbol.createSimple({
-        "name": "cross2", "color": "255,0,0,255", "outline_color": "255,255,255,255",
-        "outline_width": "0.6", "size": "4.5",
+        "name": "circle", "color": "227,26,28,255", "outline_color": "255,255,255,255",
+        "outline_width": "0.5", "size": "3.2",
     })
     layer.setRenderer(QgsSingleSymbolRenderer(symbol))
     text = QgsTextFormat()

@@ -16,6 +16,9 @@ DEVICES = ["auto", "cpu", "cuda"]
 
 def settings_for(group):
     """The settings the provider named ``group`` registers."""
+    from .backend import locate_backend
+
+    found = locate_backend("")
     return [
         Setting(
             group,
@@ -23,6 +26,7 @@ def settings_for(group):
             "Backend Python (empty: GEORAY_BACKEND_PYTHON, the .venv next to the plugin, or georay on PATH)",
             "",
             valuetype=Setting.FILE,
+            placeholder=f"found automatically: {found.describe()}" if found else "not found: see the README to install it",
         ),
         Setting(group, DEFAULT_DEVICE, "Default device for Reconstruct", DEVICES[0], valuetype=Setting.SELECTION, options=DEVICES),
         Setting(

@@ -164,12 +164,15 @@ class StyledResult(QgsProcessingLayerPostProcessorInterface):
                 feedback.pushWarning(problem)
         node = self.group.adopt(layer, project, self.rank)
         node.setItemVisibilityChecked(self.visible)
+        node.setExpanded(self.visible)  # hidden layers keep their legend folded
         if self.with_hillshade:
             shade = QgsRasterLayer(layer.source(), f"{self.name} hillshade", "gdal")
             problem = apply_style(shade, HILLSHADE)
             if problem:
                 feedback.pushWarning(problem)
-            self.group.adopt(shade, project, self.rank + 1).setItemVisibilityChecked(self.visible)
+            shade_node = self.group.adopt(shade, project, self.rank + 1)
+            shade_node.setItemVisibilityChecked(self.visible)
+            shade_node.setExpanded(False)
 
 
 def load_on_completion(context, path, post_processor, output_name=""):

@@ -107,10 +107,10 @@ def residual_table(rows):
 
 
 def format_table(columns, cells):
-    widths = [max([len(c)] + [len(r[i]) for r in cells]) for i, c in enumerate(columns)]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(columns, widths))]
-    lines += ["  ".join(v.rjust(w) for v, w in zip(row, widths)) for row in cells]
-    return "\n".join(lines)
+    """One line per point, ``id: column value, ...`` (the log uses a proportional font)."""
+    return "\n".join(
+        f"{row[0]}: " + ", ".join(f"{c} {v}" for c, v in zip(columns[1:], row[1:]) if v != "") for row in cells
+    )
 
 
 class ApplyControlAlgorithm(GeoRayAlgorithm):

@@ -28,7 +28,7 @@
     <provider>
       <resampling maxOversampling="2" enabled="false" zoomedInResamplingMethod="nearestNeighbour" zoomedOutResamplingMethod="nearestNeighbour"/>
     </provider>
-    <rasterrenderer alphaBand="-1" type="hillshade" opacity="1" angle="45" zfactor="1" band="1" nodataColor="" multidirection="1" azimuth="315">
+    <rasterrenderer alphaBand="-1" type="hillshade" opacity="0.6" angle="45" zfactor="1" band="1" nodataColor="" multidirection="1" azimuth="315">
       <minMaxOrigin>
         <limits>None</limits>
         <extent>WholeRaster</extent>

@@ -290,3 +290,13 @@ def test_reconstruct_backend_message_for_view_without_rpc(qgis_app, tmp_path):
                     QgsProcessingFeedback(), outputs=[out])
     assert "ortho.tif" in str(info.value) and "Traceback" not in str(info.value)
     assert not out.exists()
+
+
+def test_apply_control_without_any_control_points_layer(georay_provider, run_alg, tmp_path):
+    from qgis.core import QgsProcessingException, QgsProject
+
+    QgsProject.instance().clear()
+    dsm = make_raster(tmp_path / "dsm.tif", surface(16))
+    with pytest.raises(QgsProcessingException, match="GeoRay control-point tool"):
+        run_alg("georay:applycontrol", {"DSM": dsm, "OUTPUT": str(tmp_path / "o.tif"),
+                                        "OUTPUT_RESIDUALS": "TEMPORARY_OUTPUT", "OUTPUT_REPORT": "TEMPORARY_OUTPUT"})

@@ -81,5 +81,5 @@ def test_residual_table(qgis_app):
     columns, cells = residual_table(residual_rows(report))
     assert columns == ["id", "residual_m", "loo_m"]
     assert cells == [["GCP1", "0.123", ""], ["GCP2", "-0.500", "0.700"]]
-    assert format_table(columns, cells).splitlines()[1].split() == ["GCP1", "0.123"]
+    assert format_table(columns, cells).splitlines() == ["GCP1: residual_m 0.123", "GCP2: residual_m -0.500, loo_m 0.700"]
     assert residual_rows({"mode": "scalar"}) == []

@@ -39,6 +39,13 @@ def reconstruct_ready():
     require_backend("reconstruct")
 
 
+@pytest.fixture(scope="session")
+def model_ready(reconstruct_ready):
+    """Reconstruct with the embedded default needs its weights in resources/models/."""
+    if not list((ROOT / "resources" / "models").glob("*.safetensors")):
+        pytest.skip("no embedded model in resources/models/ yet (the model issue trains and ships it)")
+
+
 def valid(path):
     ds = gdal.Open(str(path))
     assert ds is not None, path
@@ -71,7 +78,7 @@ def test_generate_synthetic_scene(georay_provider, run_alg, tmp_path):
     assert json.loads(Path(results["OUTPUT_SCENE"]).read_text())
 
 
-def test_reconstruct_then_score_in_qgis(georay_provider, run_alg, reconstruct_ready, synth_scene, tmp_path):
+def test_reconstruct_then_score_in_qgis(georay_provider, run_alg, model_ready, synth_scene, tmp_path):
     views = sorted(str(p) for p in Path(synth_scene).glob("view_*.tif"))
     results = run_alg("georay:reconstruct", {"VIEWS": views, "DEVICE": 1, "OUTPUT_DSM": str(tmp_path / "dsm.tif"),
                                              "OUTPUT_SIGMA": str(tmp_path / "sigma.tif")})
@@ -90,7 +97,7 @@ def test_reconstruct_then_score_in_qgis(georay_provider, run_alg, reconstruct_re
     assert headline["coverage_pct"] > 50
 
 
-def test_qgis_process_reconstruct_end_to_end(qgis_process_ready, reconstruct_ready, synth_scene, tmp_path):
+def test_qgis_process_reconstruct_end_to_end(qgis_process_ready, model_ready, synth_scene, tmp_path):
     views = sorted(str(p) for p in Path(synth_scene).glob("view_*.tif"))
     results = run_json("georay:reconstruct", "--", *[f"VIEWS={v}" for v in views], "DEVICE=1",
                        f"OUTPUT_DSM={tmp_path / 'dsm.tif'}", f"OUTPUT_SIGMA={tmp_path / 'sigma.tif'}")
