@@ -348,6 +348,8 @@ class Radiometry:
         shot_noise: counts² of shot-noise variance per count of signal.
         read_noise_dn: read-noise standard deviation (counts).
         psf_sigma_px: Gaussian point-spread function (px).
+        restoration: strength of the ground segment's MTF restoration (an unsharp mask of
+            1 px radius applied to the noisy counts, as in Pleiades/WorldView products).
     """
 
     gain_dn: float
@@ -357,6 +359,7 @@ class Radiometry:
     shot_noise: float
     read_noise_dn: float
     psf_sigma_px: float
+    restoration: float
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -365,9 +368,9 @@ class Radiometry:
 def draw_radiometry(rng: np.random.Generator, n_views: int, same_pass: bool) -> list[Radiometry]:
     """Per-view radiometry: a tile-wide sensor and atmosphere, varied a little per view (more
     between dates than within one pass)."""
-    gain = rng.uniform(1300, 2000)
-    haze = rng.uniform(15, 60)
-    sky = rng.uniform(0.22, 0.38)  # diffuse sky (and neighbour-reflected) light over direct sun
+    gain = rng.uniform(900, 1500)
+    haze = rng.uniform(50, 130)
+    sky = rng.uniform(0.28, 0.45)  # diffuse sky (and neighbour-reflected) light over direct sun
     spread = 0.03 if same_pass else 0.12
     out = []
     for _ in range(n_views):
@@ -376,9 +379,10 @@ def draw_radiometry(rng: np.random.Generator, n_views: int, same_pass: bool) -> 
             dark_dn=float(rng.uniform(35, 60)),
             haze_dn=float(haze * rng.uniform(1 - 2 * spread, 1 + 2 * spread)),
             sky_fraction=float(np.clip(sky * rng.uniform(1 - spread, 1 + spread), 0.05, 0.4)),
-            shot_noise=float(rng.uniform(0.3, 0.6)),
-            read_noise_dn=float(rng.uniform(1.5, 3.0)),
+            shot_noise=float(rng.uniform(0.02, 0.06)),  # SNR ~100 at mid radiance, as VHR pan bands
+            read_noise_dn=float(rng.uniform(1.0, 2.0)),
             psf_sigma_px=float(rng.uniform(0.45, 0.65)),  # MTF at Nyquist ~0.1-0.25, as in VHR optics
+            restoration=float(rng.uniform(0.5, 1.0)),
         ))
     return out
 
@@ -451,6 +455,7 @@ def render_view(camera: PushbroomCamera, grid: Grid, field: HeightField, maps: S
     signal = radiometry.gain_dn * radiance + radiometry.haze_dn * airmass
     noise_sd = np.sqrt(radiometry.shot_noise * np.maximum(signal, 0) + radiometry.read_noise_dn ** 2)
     dn = signal + radiometry.dark_dn + noise_sd * rng.standard_normal(signal.shape)
+    dn = dn + radiometry.restoration * (dn - ndimage.gaussian_filter(dn, 1.0, mode="nearest"))
     image = np.clip(np.rint(dn), 1, DN_MAX).astype(np.uint16)
     return image, truth
 
