@@ -7,6 +7,10 @@ seed's weights (1, 0.5, 0.2, 0.2, 0.1, 0.05):
   supervision of the relief head), relative to the bracket centre, over truth pixels.
 - L_ray: cross-entropy of π (Eq. dist) against the two-hot distribution of the truth height
   between its neighbouring hypotheses (pixels whose truth lies inside the bracket).
+
+Gauge: H (and the datum level d) are supervised in the truth frame, the multi-view stream
+(π, H_mv, σ_mv) in the RPC frame, h_rpc = h_truth + the tile's datum offset (scene.json), where
+the images agree; bridging the two frames is the datum head's job (Eqs. datumhead, datumlevel).
 - L_mono: L1 of the centred monocular relief H_mono against the median-centred truth.
 - L_anc: L1 of the datum level d against the median truth (Eq. datumlevel).
 - L_nll: Gaussian NLL of (H, σ), (H_mv, σ_mv) and (H_mono, σ_mono), means detached (σ only).
@@ -129,10 +133,11 @@ def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
     def mean(x):
         return (x * mf).sum() / n
 
-    losses = {"h": 0.5 * (mean(_huber(out["height_rel_m"] - t)) + mean(_huber(out["h_mv_rel_m"] - t)))}
+    t_rpc = t + batch["datum_offset_m"][:, None, None] if "datum_offset_m" in batch else t
+    losses = {"h": 0.5 * (mean(_huber(out["height_rel_m"] - t)) + mean(_huber(out["h_mv_rel_m"] - t_rpc)))}
     off, step = batch["offsets_m"], batch["step_m"]
     k = off.shape[1]
-    u = (t - off[:, :1, None]) / step[:, None, None]  # fractional hypothesis index of the truth
+    u = (t_rpc - off[:, :1, None]) / step[:, None, None]  # fractional hypothesis index of the truth
     inside = m & (u >= 0) & (u <= k - 1)
     lo = u.clamp(0, k - 1).floor().long().clamp(max=k - 2)
     frac = (u.clamp(0, k - 1) - lo).clamp(0, 1)
@@ -147,7 +152,7 @@ def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
     def nll(mu, sigma, target):
         return mean(0.5 * ((mu.detach() - target) / sigma).square() + torch.log(sigma))
 
-    losses["nll"] = (nll(out["height_rel_m"], out["sigma_m"], t) + nll(out["h_mv_rel_m"], out["sigma_mv_m"], t)
+    losses["nll"] = (nll(out["height_rel_m"], out["sigma_m"], t) + nll(out["h_mv_rel_m"], out["sigma_mv_m"], t_rpc)
                      + nll(out["h_mono_m"], out["sigma_mono_m"], t_c)) / 3
     h = out["height_rel_m"]
     gx = (m[..., 1:] & m[..., :-1]).float()

@@ -114,6 +114,22 @@ def test_losses_reward_the_truth(tiles):
     assert good["h"] == 0 and good["grad"] == 0 and good["mae_m"] == 0
 
 
+def test_multi_view_stream_is_supervised_in_the_rpc_frame(tiles):
+    from georay.model import GeoRayModel, ModelConfig
+
+    tile = load_tile(find_tiles([tiles])[0])
+    batch = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48), 12, 2, seed=2).sample()
+    torch.manual_seed(0)
+    out = GeoRayModel(ModelConfig.from_dict(TINY_MODEL))(batch)
+    t = batch["target_rel_m"]
+    costs = []
+    for offset in (0.0, 3.0):
+        b = dict(batch, datum_offset_m=torch.tensor([offset]))
+        o = dict(out, h_mv_rel_m=t + 3.0, height_rel_m=t.clone())
+        costs.append(compute_losses(o, b, SEED_LOSS_WEIGHTS))
+    assert costs[1]["h"] == 0 and costs[0]["h"] > 0  # H_mv = truth + offset is right in the RPC frame
+
+
 def test_schedule_warms_up_then_decays():
     f = [lr_factor(s, 10, 100, 0.05) for s in range(100)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
@@ -217,6 +233,7 @@ def test_training_on_a_synth_tile(tmp_path):
     truth = tile.truth_view0[w.row0:w.row0 + w.height, w.col0:w.col0 + w.width]
     lo, hi = np.nanpercentile(truth, [2, 98])
     assert spec.bracket.centre_m == pytest.approx(0.5 * (lo + hi) + tile.datum_offset_m)
+    assert float(build_sample(spec, 12, 2)["datum_offset_m"]) == pytest.approx(tile.datum_offset_m, abs=1e-6)
     res = train(config(tmp_path / "L1_7", tmp_path / "run", steps=2, sampler={"ref_crop_px": 32, "src_crop_px": 64}))
     lines = [json.loads(x) for x in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
     assert res["steps"] == 2 and lines[-1]["C_trk_m"] <= 1e-4

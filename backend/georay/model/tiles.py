@@ -130,6 +130,7 @@ class SampleSpec:
     truth: np.ndarray  # [Ho, Wo] float64 absolute truth-frame height on the output grid, NaN = none
     delta_m: float = 0.0
     tile: str = ""
+    datum_offset_m: float = 0.0  # RPC frame − truth frame (m), from scene.json
 
 
 @dataclass
@@ -205,14 +206,19 @@ class TileSampler:
         size = (cfg.src_crop_px, cfg.src_crop_px)
         src_wins = [source_window_for(ref_rpc, r, ref_win, bracket, size) for r in src_rpcs]
         return SampleSpec(ref_rpc, src_rpcs, ref_win, src_wins, bracket, crop(tile.images[0], ref_win),
-                          [crop(tile.images[i], w) for i, w in zip(src_ids, src_wins)], truth, delta, str(tile.path))
+                          [crop(tile.images[i], w) for i, w in zip(src_ids, src_wins)], truth, delta, str(tile.path),
+                          tile.datum_offset_m)
 
     def sample(self) -> dict[str, torch.Tensor]:
         return build_sample(self.spec(), self.k, self.stride)
 
 
 def build_sample(spec: SampleSpec, num_hypotheses: int, stride: int, delta_m: float = 0.0) -> dict[str, torch.Tensor]:
-    """Model batch (B = 1) of a sample plus ``target_rel_m`` / ``target_valid`` [1, Ho, Wo].
+    """Model batch (B = 1) of a sample plus the training targets.
+
+    Adds ``target_rel_m`` [1, Ho, Wo] (truth-frame height minus the bracket centre, m),
+    ``target_valid`` [1, Ho, Wo] and ``datum_offset_m`` [1] (RPC frame − truth frame, m: the
+    multi-view stream is supervised in the RPC frame, where the images agree).
 
     ``delta_m`` shifts the sample once more (every RPC, the bracket and the truth), for C_trk.
     """
@@ -225,4 +231,5 @@ def build_sample(spec: SampleSpec, num_hypotheses: int, stride: int, delta_m: fl
     rel = truth - geo.h_centre_m  # float64 first: then float32 holds metres of relief exactly enough
     batch["target_valid"] = torch.as_tensor(np.isfinite(rel))[None]
     batch["target_rel_m"] = torch.as_tensor(np.where(np.isfinite(rel), rel, 0.0), dtype=torch.float32)[None]
+    batch["datum_offset_m"] = torch.tensor([spec.datum_offset_m], dtype=torch.float32)
     return batch
