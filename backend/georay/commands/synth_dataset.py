@@ -66,11 +66,11 @@ def run(args, reporter):
 
     from georay.commands.synth import parse_int
     from georay.errors import BadInput
-    from georay.synth.tiers import get_tier
+    from georay.synth.scene import check_inputs
 
-    tier = get_tier(args.tier).name
     seeds = parse_seeds(args.seeds)
     size, views = parse_int(args.size, "--size"), parse_int(args.views, "--views")
+    tier = check_inputs(args.tier, seeds[0], size, views)[0].name  # fail here, not in every worker
     workers = parse_int(args.workers, "--workers") if args.workers is not None else min(os.cpu_count() or 1, 8)
     if workers < 1:
         raise BadInput(f"--workers {workers}: need at least 1")
@@ -101,6 +101,7 @@ def run(args, reporter):
             with ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=ctx) as pool:
                 pending = {pool.submit(_make_tile, tier, s, size, views, str(dirs[s]), q) for s in seeds}
                 partial: dict[int, float] = {}
+                last = -1.0
                 try:
                     while pending:
                         finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -113,8 +114,10 @@ def run(args, reporter):
                             except queue_mod.Empty:
                                 break
                             partial[seed] = frac
-                        total = sum(done.get(s, partial.get(s, 0.0)) for s in seeds)
-                        reporter.progress(total / len(seeds), f"{len(done)}/{len(seeds)} tiles")
+                        total = sum(done.get(s, partial.get(s, 0.0)) for s in seeds) / len(seeds)
+                        if total - last >= 1e-3:  # one line per visible step, not per poll
+                            reporter.progress(total, f"{len(done)}/{len(seeds)} tiles")
+                            last = total
                 except BaseException:
                     for f in pending:
                         f.cancel()

@@ -62,7 +62,8 @@ def _progress(progress, fraction: float, stage: str) -> None:
         progress.progress(fraction, stage)
 
 
-def _check_inputs(tier, seed, size_px, n_views, bias_px, datum_offset_m):
+def check_inputs(tier, seed, size_px, n_views, bias_px=None, datum_offset_m=None):
+    """Validated (Tier, seed, size, views); :class:`BadInput` naming the option otherwise."""
     tier = get_tier(tier)
     seed = check_seed(seed)
     if isinstance(size_px, bool) or not isinstance(size_px, (int, np.integer)) or not 32 <= int(size_px) <= 8192:
@@ -189,7 +190,7 @@ def make_scene(tier: str, seed: int, size_px: int, n_views: int, out_dir, bias_p
         The scene.json content (also written to ``out_dir/scene.json``, last, once all rasters
         are complete).
     """
-    tier, seed, size_px, n_views = _check_inputs(tier, seed, size_px, n_views, bias_px, datum_offset_m)
+    tier, seed, size_px, n_views = check_inputs(tier, seed, size_px, n_views, bias_px, datum_offset_m)
     out = _prepare_out_dir(out_dir)
     stale = out / SCENE_FILE
     if stale.exists():  # a folder being rewritten must not look finished until it is
