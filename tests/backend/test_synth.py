@@ -66,6 +66,7 @@ def test_outputs_follow_the_contract(l1):
             image = ds.read(1)
             tags = ds.tags(ns="RPC")
         assert 0 < image.min() and image.max() <= 4095 and image.std() > 5
+        assert not (out / f"view_{k}.tif.aux.xml").exists()  # the RPC lives in the TIFF itself
         model = load_rpc(out / f"view_{k}.tif")
         np.testing.assert_allclose(model.row_num, RPCModel.from_gdal_dict(tags).row_num)
         lon, lat, h = _truth_points(out, scene, 20, np.random.default_rng(k))

@@ -20,6 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from georay.geo import lonlat_to_utm
+from georay.synth._smooth import wide_gaussian
 from georay.synth.sensor import PushbroomCamera
 
 #: DN range of the simulated 12-bit sensor.
@@ -320,7 +321,7 @@ def sky_openness(z: np.ndarray, cell_m: float) -> np.ndarray:
     """Sky-light factor in (0, 1]: lower in streets, courtyards and pits than on roofs and hills."""
     out = np.ones_like(z, dtype=np.float64)
     for radius_m, depth_m in ((2.0, 5.0), (8.0, 16.0), (25.0, 45.0)):
-        blur = ndimage.gaussian_filter(z, radius_m / cell_m, mode="nearest")
+        blur = wide_gaussian(z, radius_m / cell_m)
         out *= 1.0 / (1.0 + np.maximum(blur - z, 0.0) / depth_m)
     return out.astype(np.float32)
 

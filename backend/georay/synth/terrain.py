@@ -25,6 +25,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from georay.synth._smooth import wide_gaussian
+
 # surface classes (the ``label`` raster)
 SOIL, GRASS, CROP, TREE, ROAD, ROOF, WATER, ROCK, CAR, PANEL, MARKER, PAVED = range(1, 13)
 CLASS_NAMES = {SOIL: "soil", GRASS: "grass", CROP: "crop", TREE: "tree", ROAD: "road", ROOF: "roof",
@@ -223,7 +225,7 @@ def _road(cv: _Canvas, dist: np.ndarray, width_m: float, asphalt: bool, rng) -> 
     mask = dist < width_m / 2
     if not mask.any():
         return
-    smooth = ndimage.gaussian_filter(cv.ground, 6.0 / cv.cell, mode="nearest")
+    smooth = wide_gaussian(cv.ground, 6.0 / cv.cell)
     blend = np.clip(1.5 - dist / (width_m / 2 + 2.0), 0.0, 1.0)
     cv.ground = cv.ground + blend * (smooth - cv.ground)
     if asphalt:
@@ -517,7 +519,7 @@ def _city_blocks(rng, cv: _Canvas, max_h: float) -> None:
     dx, dy = _distance_to_lines(lx, gx), _distance_to_lines(ly, gy)
     street = (dx < street_w / 2) | (dy < street_w / 2)
     sidewalk = ((dx < street_w / 2 + 2.5) | (dy < street_w / 2 + 2.5)) & ~street
-    cv.ground = np.where(street | sidewalk, ndimage.gaussian_filter(cv.ground, 10 / cv.cell), cv.ground)
+    cv.ground = np.where(street | sidewalk, wide_gaussian(cv.ground, 10 / cv.cell), cv.ground)
     alb = np.full(cv.X.shape, rng.uniform(0.07, 0.11), np.float32)
     alb[(np.minimum(dx, dy) < 0.12 + 0.3 * cv.cell)] = 0.5
     cv.paint(street, alb, 0.08, ROAD)
@@ -736,7 +738,7 @@ def _terraces(rng, cv: _Canvas) -> None:
     q = step * np.floor(g / step)
     riser = np.clip((g - q) / step * 6 - 5, 0, 1)  # steep risers, flat treads
     terr = q + riser * step
-    w = ndimage.gaussian_filter(zone.astype(float), 3.0 / cv.cell)
+    w = wide_gaussian(zone.astype(float), 3.0 / cv.cell)
     cv.ground = g + w * (terr - g)
     tread = zone & (riser < 0.5)
     cv.paint(tread, rng.uniform(0.14, 0.24), 0.2, CROP)
