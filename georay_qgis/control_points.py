@@ -30,8 +30,8 @@ LABEL_EXPRESSION = "\"id\" || ': ' || format_number(\"height_m\", 2) || ' m'"
 
 def _style(layer):
     symbol = QgsMarkerSymbol.createSimple({
-        "name": "circle", "color": "227,26,28,255", "outline_color": "255,255,255,255",
-        "outline_width": "0.5", "size": "3.2",
+        "name": "circle", "color": "227,26,28,255", "outline_color": "26,26,26,255",
+        "outline_width": "0.6", "size": "3.4",
     })
     layer.setRenderer(QgsSingleSymbolRenderer(symbol))
     text = QgsTextFormat()
@@ -73,7 +73,8 @@ def control_points_layer(project=None, crs=None, create=True):
     if not create:
         return None
     layer = create_control_points_layer(crs if crs is not None else project.crs())
-    project.addMapLayer(layer)
+    project.addMapLayer(layer, False)
+    project.layerTreeRoot().insertLayer(0, layer)  # on top, outside any result group
     return layer
 
 

@@ -21,8 +21,9 @@ class GeoRayPlugin:
         self.tool = None
 
     def initProcessing(self):  # noqa: N802 (QGIS' name)
-        self.provider = GeoRayProvider()
-        QgsApplication.processingRegistry().addProvider(self.provider)
+        provider = GeoRayProvider()
+        # addProvider refuses a second "georay" (the plugin loaded twice): then this copy owns none
+        self.provider = provider if QgsApplication.processingRegistry().addProvider(provider) else None
 
     def initGui(self):  # noqa: N802 (QGIS' name)
         self.initProcessing()

@@ -167,12 +167,22 @@ def layers_named(prefix):
     return [layer for layer in QgsProject.instance().mapLayers().values() if layer.name().startswith(prefix)]
 
 
+def show_only(*prefixes):
+    """Check the top-level result groups whose name starts with one of ``prefixes``; uncheck the rest."""
+    from qgis.core import QgsLayerTreeGroup, QgsProject
+
+    for node in QgsProject.instance().layerTreeRoot().children():
+        if isinstance(node, QgsLayerTreeGroup):
+            node.setItemVisibilityChecked(node.name().startswith(prefixes))
+
+
 def set_visible(layer, visible):
     from qgis.core import QgsProject
 
     node = QgsProject.instance().layerTreeRoot().findLayer(layer.id())
     if node is not None:
         node.setItemVisibilityChecked(visible)
+        node.setExpanded(visible)
 
 
 def make_demo(shots, work):
@@ -188,7 +198,7 @@ def make_demo(shots, work):
     ok_rec, why_rec = backend_has("reconstruct")
     if ok_synth:
         scene = processing.runAndLoadResults("georay:generatesyntheticscene", {
-            "TIER": 0, "SEED": 9003, "SIZE": 256, "VIEW_COUNT": 3, "OUTPUT_FOLDER": str(work / "scene")})
+            "TIER": 0, "SEED": 9003, "SIZE": 192, "VIEW_COUNT": 3, "OUTPUT_FOLDER": str(work / "scene")})
         found["views"] = scene["OUTPUT_VIEWS"]
         found["reference"] = (layers_named("Truth DSM") or [None])[0]
     else:
@@ -202,6 +212,7 @@ def make_demo(shots, work):
             found["sigma"] = layers_named("σ")[0]
         except Exception as exc:  # the backend's own message, e.g. a model that is not there yet
             shots.note(f"(Reconstruct did not run: {exc})")
+            found.update(sweep_baseline(shots, work, found["views"]))
     elif ok_synth:
         shots.note(f"(no Reconstruct: {why_rec})")
     if found["dsm"] is None:
@@ -220,23 +231,51 @@ def make_demo(shots, work):
     return found
 
 
-def place_control_points(iface, shots, source_layer, offsets_m):
-    """Click the canvas with the control-point tool; heights sampled from ``source_layer`` + offset."""
+def sweep_baseline(shots, work, views):
+    """DSM and σ of the backend's classical plane-sweep estimator (no trained model needed),
+    run through the plugin's runner and loaded with the plugin's styles, named as what they are."""
+    from processing.tools import dataobjects
+    from qgis.core import QgsProcessingFeedback, QgsRasterLayer
+
+    from georay_qgis import settings
+    from georay_qgis.algorithms.reconstruct import reconstruct_args
+    from georay_qgis.backend import locate_backend
+    from georay_qgis.runner import run_backend
+    from georay_qgis.styles import DSM, SIGMA, ResultGroup, StyledResult
+
+    dsm, sigma = work / "sweep_dsm.tif", work / "sweep_sigma.tif"
+    args = reconstruct_args(views, dsm, sigma, device="cpu") + ["--estimator", "sweep"]
+    try:
+        run_backend(locate_backend(settings.backend_python()), "reconstruct", args, QgsProcessingFeedback(), [dsm, sigma])
+    except Exception as exc:
+        shots.note(f"(plane-sweep baseline did not run either: {exc})")
+        return {}
+    group, context = ResultGroup("GeoRay plane-sweep baseline"), dataobjects.createContext()
+    layers = {"dsm": QgsRasterLayer(str(dsm), "DSM, plane-sweep baseline (m)"),
+              "sigma": QgsRasterLayer(str(sigma), "σ, plane-sweep baseline (m)")}
+    StyledResult.create(DSM, layers["dsm"].name(), group, 10, with_hillshade=True).postProcessLayer(layers["dsm"], context, None)
+    StyledResult.create(SIGMA, layers["sigma"].name(), group, 0, visible=False).postProcessLayer(layers["sigma"], context, None)
+    shots.note("(DSM and σ shown: the backend's plane-sweep baseline — `reconstruct --estimator sweep` — until the trained model ships)")
+    return layers
+
+
+def place_control_points(iface, shots, where_layer, height_layer):
+    """Click the canvas with the control-point tool over ``where_layer``; heights sampled from
+    ``height_layer`` under each click (the scene's truth plays the analyst's survey)."""
     from qgis.core import QgsPointXY
 
     from georay_qgis.control_points import control_points_layer
     from georay_qgis.maptool import ControlPointTool, HeightAnswer
 
     canvas = iface.mapCanvas()
-    extent = source_layer.extent()
-    spots = [(0.2, 0.25), (0.8, 0.2), (0.5, 0.55), (0.25, 0.8), (0.78, 0.78)]
+    extent = where_layer.extent()
+    spots = [(0.35, 0.3), (0.68, 0.33), (0.5, 0.52), (0.33, 0.7), (0.66, 0.68)]
     added = []
-    for (fx, fy), offset in zip(spots, offsets_m):
+    for fx, fy in spots:
         point = QgsPointXY(extent.xMinimum() + fx * extent.width(), extent.yMaximum() - fy * extent.height())
 
-        def ask(default_id, preview, offset=offset):
-            height = preview(source_layer)
-            return None if height is None else HeightAnswer(default_id, 0.1, height_m=height + offset)
+        def ask(default_id, preview):
+            return HeightAnswer(default_id, 0.1, reference_layer=height_layer)
 
         tool = ControlPointTool(canvas, ask=ask)
         feature = tool.add_point_at(point)
@@ -275,7 +314,8 @@ def shoot_settings(shots):
 
 
 def run_inside(out):
-    from qgis.PyQt.QtCore import QSize
+    from qgis.core import QgsProject
+    from qgis.PyQt.QtCore import QSize, Qt
     from qgis.PyQt.QtWidgets import QDockWidget
     from qgis.utils import iface, plugins
 
@@ -294,6 +334,8 @@ def run_inside(out):
         for dock in window.findChildren(QDockWidget):
             if dock.objectName() == "Browser":
                 dock.hide()
+            if dock.objectName() == "Layers":
+                window.resizeDocks([dock], [360], Qt.Horizontal)
             if dock.objectName() == "ProcessingToolbox" or dock.windowTitle() == "Processing Toolbox":
                 dock.show()
                 search = [w for w in dock.findChildren(object) if w.metaObject().className() == "QgsFilterLineEdit"]
@@ -310,9 +352,10 @@ def run_inside(out):
         shots.save(dialog, "01_reconstruct_dialog.png", "the Reconstruct dialog: views, reference view, AOI, resolution, device, datum, outputs")
         dialog.close()
 
-        offsets = [1.5, 1.2, 1.9, 1.4, 1.7]  # a datum error of about +1.5 m, as the analyst's survey would show
-        points = place_control_points(iface, shots, demo["reference"] or dsm, offsets)
-        render(iface)
+        points = place_control_points(iface, shots, dsm, demo["reference"] or dsm)
+        dsm_group = QgsProject.instance().layerTreeRoot().findLayer(dsm.id()).parent().name()
+        show_only(dsm_group)
+        render(iface, dsm.extent())
         shots.save(window, "02_dsm_and_control_points.png",
                    "main window: DSM with its elevation ramp (2–98 % cut) over the hillshade, grouped; the labelled control points; the GeoRay toolbar button and toolbox")
 
@@ -333,7 +376,9 @@ def run_inside(out):
                     tab.setCurrentIndex(1)
             shots.save(dialog, "04_apply_control_log.png", "Apply Control after its run: the backend's progress and the residual table in the log")
             dialog.close()
+            show_only("GeoRay Apply Control")
             render(iface)
+            shots.save(window, "04b_dsm_corrected.png", "the DSM after Apply Control, styled like its input, in its own group")
 
         if backend_has("score")[0] and demo["reference"] is not None and demo["dsm"] is not demo["reference"]:
             dialog, results = run_in_dialog("georay:scoreagainstreference", {
@@ -343,6 +388,7 @@ def run_inside(out):
             dialog.close()
             error = layers_named("Error DSM")
             if error:
+                show_only("GeoRay Score")
                 render(iface)
                 shots.save(window, "05_error_raster.png", "the error raster DSM − reference, diverging ramp centred on 0")
             if results:

@@ -75,6 +75,9 @@ def test_typed_heights_land_at_the_clicked_coordinates(canvas):
         assert point.x() == pytest.approx(expected.x(), abs=1e-6) and point.y() == pytest.approx(expected.y(), abs=1e-6)
     assert 500000 < first.x() < second.x() < 500100 and first.y() > second.y()
     assert layer.labelsEnabled() and "height_m" in layer.labeling().settings().fieldName
+    from qgis.core import QgsProject
+
+    assert QgsProject.instance().layerTreeRoot().children()[0].layerId() == layer.id()  # on top of the legend
 
 
 def test_sampled_height_comes_from_the_reference_under_the_click(canvas, reference_layer):
