@@ -129,7 +129,10 @@ class ControlPointTool(QgsMapToolEmitPoint):
     def canvasReleaseEvent(self, event):  # noqa: N802 (QGIS' name)
         if event.button() != Qt.LeftButton:
             return
-        self.add_point_at(self.toMapCoordinates(event.pos()))
+        try:
+            self.add_point_at(self.toMapCoordinates(event.pos()))
+        except Exception as exc:  # a map tool must not throw into QGIS' event loop
+            self.notify(f"GeoRay control point not added: {type(exc).__name__}: {exc}")
 
     def add_point_at(self, map_point):
         """Ask about ``map_point`` (canvas CRS) and add the point; returns the feature or None."""

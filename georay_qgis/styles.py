@@ -156,11 +156,19 @@ class StyledResult(QgsProcessingLayerPostProcessorInterface):
         return instance
 
     def postProcessLayer(self, layer, context, feedback):  # noqa: N802 (QGIS' name)
+        try:
+            self._style_and_group(layer, context, feedback)
+        except Exception as exc:  # the layer stays loaded, unstyled: say so plainly
+            message = f"GeoRay could not style or group {layer.name()}: {type(exc).__name__}: {exc}"
+            if feedback is not None:
+                feedback.pushWarning(message)
+
+    def _style_and_group(self, layer, context, feedback):
         project = context.project() or QgsProject.instance()
         layer.setName(self.name)
         if isinstance(layer, QgsRasterLayer) and self.style:
             problem = apply_style(layer, self.style)
-            if problem:
+            if problem and feedback is not None:
                 feedback.pushWarning(problem)
         node = self.group.adopt(layer, project, self.rank)
         node.setItemVisibilityChecked(self.visible)
@@ -168,7 +176,7 @@ class StyledResult(QgsProcessingLayerPostProcessorInterface):
         if self.with_hillshade:
             shade = QgsRasterLayer(layer.source(), f"{self.name} hillshade", "gdal")
             problem = apply_style(shade, HILLSHADE)
-            if problem:
+            if problem and feedback is not None:
                 feedback.pushWarning(problem)
             shade_node = self.group.adopt(shade, project, self.rank + 1)
             shade_node.setItemVisibilityChecked(self.visible)

@@ -160,7 +160,7 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
         for key, label in NUMBERS.items():
             self.addOutput(QgsProcessingOutputNumber(key.upper(), self.tr(label)))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+    def process(self, parameters, context, feedback):
         dsm_layer = self.parameterAsRasterLayer(parameters, self.DSM, context)
         source = self.parameterAsSource(parameters, self.CONTROL_POINTS, context)
         if source is None and context.project() is not None:

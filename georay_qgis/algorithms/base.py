@@ -1,5 +1,6 @@
 """What every GeoRay algorithm shares: the backend check, the run, the help text."""
 
+import traceback
 from pathlib import Path
 
 from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
@@ -48,6 +49,23 @@ class GeoRayAlgorithm(QgsProcessingAlgorithm):
 
     def canExecute(self):  # noqa: N802 (QGIS' name)
         return check_backend(settings.backend_python(), self.COMMAND)
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+        """Runs :meth:`process`; a bug surfaces as a clear message, its trace in the debug log only."""
+        try:
+            return self.process(parameters, context, feedback)
+        except QgsProcessingException:
+            raise
+        except Exception as exc:
+            feedback.pushDebugInfo(traceback.format_exc())
+            raise QgsProcessingException(
+                f"Internal error in the GeoRay plugin ({type(exc).__name__}: {exc}) while running {self.displayName()}; "
+                "please report it with the log."
+            ) from None
+
+    def process(self, parameters, context, feedback):
+        """The algorithm's work (subclasses): build the arguments, run the backend, load results."""
+        raise NotImplementedError
 
     def run_backend(self, args, feedback, outputs=()):
         """Run this algorithm's backend command (see :func:`georay_qgis.runner.run_backend`)."""

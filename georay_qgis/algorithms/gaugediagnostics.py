@@ -83,7 +83,7 @@ class GaugeDiagnosticsAlgorithm(GeoRayAlgorithm):
                 return False, problem
         return True, ""
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+    def process(self, parameters, context, feedback):
         views = [layer_path(layer) for layer in self.parameterAsLayerList(parameters, self.VIEWS, context)]
         height = parameters.get(self.HEIGHT)
         out_json = self.parameterAsFileOutput(parameters, self.OUTPUT_JSON, context)

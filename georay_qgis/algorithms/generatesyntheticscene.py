@@ -77,7 +77,7 @@ class GenerateSyntheticSceneAlgorithm(GeoRayAlgorithm):
         self.addOutput(QgsProcessingOutputRasterLayer(self.OUTPUT_TRUTH_DSM, self.tr("Truth DSM")))
         self.addOutput(QgsProcessingOutputFile(self.OUTPUT_SCENE, self.tr("Scene description (JSON)")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+    def process(self, parameters, context, feedback):
         tier = TIERS[self.parameterAsEnum(parameters, self.TIER, context)][0]
         seed = self.parameterAsInt(parameters, self.SEED, context)
         count = self.parameterAsInt(parameters, self.VIEW_COUNT, context)

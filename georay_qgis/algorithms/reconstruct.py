@@ -222,7 +222,7 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
                 return None, write_aoi_geojson(source, context, path)
         return None, None
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+    def process(self, parameters, context, feedback):
         views = [layer_path(layer) for layer in self.parameterAsLayerList(parameters, self.VIEWS, context)]
         aoi_lonlat, aoi_file = self._aoi(parameters, context)
         resolution = parameters.get(self.RESOLUTION)

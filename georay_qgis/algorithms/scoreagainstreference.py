@@ -166,7 +166,7 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
             return False, f"The reference file {path} does not exist."
         return True, ""
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS' name)
+    def process(self, parameters, context, feedback):
         dsm = layer_path(self.parameterAsRasterLayer(parameters, self.DSM, context))
         sigma_layer = self.parameterAsRasterLayer(parameters, self.SIGMA, context)
         references = self._references(parameters, context)
