@@ -103,17 +103,17 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 class RayFieldSampler(nn.Module):
     """Source features along the reference rays (seed Eq. sampling): F_i(q_i(p, h_k)).
 
-    Bilinear ``grid_sample`` of [B·S, C, Hs', Ws'] source features at the normalised grid;
-    positions outside a source window read zeros and are masked by ``grid_valid``.
+    Bilinear ``grid_sample`` of one source view's features at its normalised grid; positions
+    outside the source window read zeros and are masked by ``grid_valid``.
     """
 
     def forward(self, src_feat: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-        """src_feat [B, S, C, Hf, Wf], grid [B, S, K, Ho, Wo, 2] → [B, S, C, K, Ho, Wo]."""
-        b, s, c, hf, wf = src_feat.shape
-        _, _, k, ho, wo, _ = grid.shape
-        out = F.grid_sample(src_feat.reshape(b * s, c, hf, wf), grid.reshape(b * s, k * ho, wo, 2).to(src_feat.dtype),
+        """src_feat [B, C, Hf, Wf], grid [B, K, Ho, Wo, 2] → [B, C, K, Ho, Wo]."""
+        b, c = src_feat.shape[:2]
+        _, k, ho, wo, _ = grid.shape
+        out = F.grid_sample(src_feat, grid.reshape(b, k * ho, wo, 2).to(src_feat.dtype),
                             mode="bilinear", padding_mode="zeros", align_corners=False)
-        return out.view(b, s, c, k, ho, wo)
+        return out.view(b, c, k, ho, wo)
 
 
 def geometry_token(batch: dict[str, torch.Tensor], ho: int, wo: int) -> torch.Tensor:
@@ -143,39 +143,45 @@ class CrossViewAggregator(nn.Module):
     """Ray tokens from correlation across views with a learned mixing layer (seed Eq. token).
 
     For each source i, hypothesis k and pixel p: the group-wise correlation
-    c_{i,g} = <Φ_r^g(p), Φ_i^g(q_i(p, h_k))> (G groups), concatenated with the view's geometry
-    entries, is mixed by a learned linear layer into D channels; the views are averaged over
-    those that see the point (a permutation-invariant mean), and an embedding of the shared
-    geometry entries is added.
+    c_{i,g} = <Φ_r^g(p), Φ_i^g(q_i(p, h_k))> (G groups, Eq. sampling for Φ_i(q_i)), concatenated
+    with the view's geometry entries, is mixed by a learned linear layer into D channels; the
+    views are averaged over those that see the point (a permutation-invariant mean), and an
+    embedding of the shared geometry entries is added. Views are processed one at a time, so
+    memory does not grow with their number.
     """
 
     def __init__(self, channels: int, groups: int, dim: int):
         super().__init__()
         self.groups = groups
-        self.mix = nn.Linear(groups + 4, dim)
-        self.geo = nn.Linear(4, dim)
+        self.sampler = RayFieldSampler()
+        self.mix = nn.Conv3d(groups + 4, dim, 1)  # a linear layer on the channels of [B, G + 4, K, Ho, Wo]
+        self.geo = nn.Conv3d(4, dim, 1)
         self.scale = 1.0 / math.sqrt(channels // groups)
 
-    def forward(self, ref_feat, sampled, valid, token, gsd_m):
-        """ref_feat [B, C, Ho, Wo], sampled [B, S, C, K, Ho, Wo], valid [B, S, K, Ho, Wo],
-        token [B, S, K, 5, Ho, Wo], gsd_m [B, S + 1] → (tokens [B, K, D, Ho, Wo],
-        visible fraction [B, K, Ho, Wo])."""
-        b, s, c, k, ho, wo = sampled.shape
+    def forward(self, ref_feat, src_feat, grid, valid, token, gsd_m):
+        """ref_feat [B, C, Ho, Wo], src_feat [B, S, C, Hf, Wf], grid [B, S, K, Ho, Wo, 2],
+        valid [B, S, K, Ho, Wo], token [B, S, K, 5, Ho, Wo], gsd_m [B, S + 1] →
+        (tokens [B, K, D, Ho, Wo], visible fraction [B, K, Ho, Wo])."""
+        b, s = src_feat.shape[:2]
+        c, ho, wo = ref_feat.shape[1:]
         g = self.groups
-        fr = ref_feat.view(b, 1, g, c // g, 1, ho, wo)
-        corr = (fr * sampled.view(b, s, g, c // g, k, ho, wo)).sum(3) * self.scale  # [B,S,G,K,Ho,Wo]
-        t, st, rho_step, ang, gsd = token.unbind(3)
-        gsd_ratio = torch.log(gsd_m[:, 1:] / gsd_m[:, :1])[:, :, None, None, None].expand_as(ang)
-        view_geo = torch.stack([torch.log1p(rho_step), torch.deg2rad(ang), gsd_ratio,
-                                torch.ones_like(ang)], dim=2)  # [B,S,4,K,Ho,Wo]
-        x = torch.cat([corr, view_geo], dim=2).permute(0, 1, 3, 4, 5, 2)  # [B,S,K,Ho,Wo,G+4]
-        m = valid.unsqueeze(-1).to(x.dtype)
-        n = m.sum(1)
-        agg = (self.mix(x) * m).sum(1) / n.clamp_min(1.0)  # [B,K,Ho,Wo,D]
-        shared = torch.stack([t[:, 0], torch.log(st[:, 0] / gsd[:, 0]), torch.log(gsd[:, 0]),
-                              n[..., 0] / s], dim=-1)
-        tokens = agg + self.geo(shared)
-        return tokens.permute(0, 1, 4, 2, 3).contiguous(), n[..., 0] / s
+        fr = ref_feat.reshape(b, g, c // g, ho, wo)
+        acc, n = 0.0, 0.0
+        for i in range(s):
+            sampled = self.sampler(src_feat[:, i], grid[:, i])  # [B, C, K, Ho, Wo]
+            k = sampled.shape[2]
+            corr = torch.einsum("bgchw,bgckhw->bgkhw", fr, sampled.view(b, g, c // g, k, ho, wo)) * self.scale
+            _, _, rho_step, ang, _ = token[:, i].unbind(2)  # [B, K, Ho, Wo] each
+            gsd_ratio = torch.log(gsd_m[:, i + 1] / gsd_m[:, 0])[:, None, None, None].expand_as(ang)
+            view_geo = torch.stack([torch.log1p(rho_step), torch.deg2rad(ang), gsd_ratio, torch.ones_like(ang)], 1)
+            m = valid[:, i, None].to(corr.dtype)  # [B, 1, K, Ho, Wo]
+            acc = acc + self.mix(torch.cat([corr, view_geo], dim=1)) * m
+            n = n + m
+        t, st, _, _, gsd = token[:, 0].unbind(2)
+        vis = n[:, 0] / s
+        shared = torch.stack([t, torch.log(st / gsd), torch.log(gsd), vis], dim=1)  # [B, 4, K, Ho, Wo]
+        tokens = acc / n.clamp_min(1.0) + self.geo(shared)  # [B, D, K, Ho, Wo]
+        return tokens.transpose(1, 2).contiguous(), vis
 
 
 class RayTransformer(nn.Module):
@@ -339,7 +345,6 @@ class GeoRayModel(nn.Module):
         self.stride = cfg.backbone.stride
         self.backbone = build_backbone(cfg.backbone)
         c, d = cfg.backbone.channels, cfg.token_dim
-        self.sampler = RayFieldSampler()
         self.aggregator = CrossViewAggregator(c, cfg.corr_groups, d)
         self.ray_transformer = RayTransformer(d, cfg.transformer_layers, cfg.transformer_heads)
         self.relief_head = ReliefHead(d, c, cfg.unet_width)
@@ -399,9 +404,9 @@ class GeoRayModel(nn.Module):
         k, ho, wo = batch["grid"].shape[2:5]
         ref_feat = ref_feat[..., :ho, :wo]
 
-        sampled = self.sampler(src_feat, batch["grid"])
         token = geometry_token(batch, ho, wo)
-        tokens, visible = self.aggregator(ref_feat, sampled, batch["grid_valid"], token, batch["gsd_m"])
+        tokens, visible = self.aggregator(ref_feat, src_feat, batch["grid"], batch["grid_valid"], token,
+                                          batch["gsd_m"])
         logits, ray_feat = self.ray_transformer(tokens)
         pi = logits.softmax(dim=1)
         off = batch["offsets_m"][:, :, None, None]
