@@ -12,9 +12,11 @@ import numpy as np
 from osgeo import gdal
 from qgis.core import (
     QgsColorRampShader,
+    QgsLayerTreeLayer,
     QgsProcessingLayerPostProcessorInterface,
     QgsProject,
     QgsRasterLayer,
+    QgsVectorLayer,
 )
 
 PACKAGED_STYLES = Path(__file__).resolve().parent / "styles"  # inside a plugin zip
@@ -104,6 +106,20 @@ def apply_style(layer, style):
     return ""
 
 
+def _below_top_vectors(root, incoming):
+    """Index under the vector layers at the top of the legend (control points stay visible),
+    not counting the node of the ``incoming`` layer that Processing just put there."""
+    index = 0
+    for node in root.children():
+        if isinstance(node, QgsLayerTreeLayer) and node.layer() is incoming:
+            index += 1
+            continue
+        if not isinstance(node, QgsLayerTreeLayer) or not isinstance(node.layer(), QgsVectorLayer):
+            break
+        index += 1
+    return index
+
+
 class ResultGroup:
     """One layer-tree group per run; members are kept in ``rank`` order (0 on top)."""
 
@@ -112,7 +128,7 @@ class ResultGroup:
 
     def adopt(self, layer, project, rank):
         root = project.layerTreeRoot()
-        group = root.findGroup(self.name) or root.insertGroup(0, self.name)
+        group = root.findGroup(self.name) or root.insertGroup(_below_top_vectors(root, layer), self.name)
         node = root.findLayer(layer.id())
         if node is None:
             project.addMapLayer(layer, False)

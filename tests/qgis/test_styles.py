@@ -156,3 +156,17 @@ def test_every_style_file_loads(georay_provider, tmp_path):
         layer = QgsRasterLayer(path, style)
         assert apply_style(layer, style) == ""
     assert gdal.Open(path) is not None
+
+
+def test_result_groups_go_below_the_control_points(georay_provider, tmp_path):
+    from qgis.core import QgsCoordinateReferenceSystem, QgsProject
+
+    from georay_qgis.control_points import control_points_layer
+    from georay_qgis.styles import DSM, ResultGroup, StyledResult
+
+    points = control_points_layer(QgsProject.instance(), QgsCoordinateReferenceSystem("EPSG:32631"))
+    path = make_raster(tmp_path / "dsm.tif", surface(16))
+    group = ResultGroup("GeoRay Apply Control")
+    load_like_processing(path, StyledResult.create(DSM, "DSM corrected (m)", group, 10, with_hillshade=True))
+    top = QgsProject.instance().layerTreeRoot().children()
+    assert top[0].layerId() == points.id() and top[1].name() == group.name
