@@ -157,6 +157,13 @@ class HeightField:
         m = m.reshape(nby, block, nbx, block).max(axis=(1, 3))
         return ndimage.maximum_filter(m, size=3, mode="constant", cval=-np.inf)
 
+    def relative32(self, h_ref: float) -> np.ndarray:
+        """[ny, nx] float32 heights relative to ``h_ref`` (m), cached for the last ``h_ref``."""
+        if getattr(self, "_rel_ref", None) != h_ref:
+            self._rel = (self.z - h_ref).astype(np.float32)
+            self._rel_ref = h_ref
+        return self._rel
+
     def max_near(self, u, v, block: int | None = None) -> np.ndarray:
         """Upper bound of the surface within ``block − 2`` cells of (u, v) (default: the fine block)."""
         block = block or self.block
@@ -215,6 +222,7 @@ def cast_rays(field: HeightField, rays: RayField, coef: np.ndarray, refine_steps
     dh_coarse = np.minimum(reach / np.maximum(speed, 1e-12), max_step_m)
     n_fine = samples_per_cell * reach + 2  # samples every 1/samples_per_cell cell (or closer) in a segment
     h_cur = _skip_empty_air(field, rays, coef, speed, h_top, h_bot)
+    z_rel = field.relative32(rays.h_mid)
     hit = np.full(n, np.nan)
     lo = np.full(n, np.nan)  # bracket: above the surface
     hi = np.full(n, np.nan)  # bracket: on or below it
@@ -231,8 +239,13 @@ def cast_rays(field: HeightField, rays: RayField, coef: np.ndarray, refine_steps
             hs = np.minimum(hc[cand], m[cand])
             t = np.linspace(0.0, 1.0, n_fine)
             hk = hs[:, None] - (hs - hn[cand])[:, None] * t[None, :]
-            uk, vk = rays.at(cc[:, :, None], hk)
-            fk = hk - bilinear(field.z, uk, vk)
+            # the sample-by-sample search runs in float32 on heights relative to the ray field's
+            # mid height (1e-5 m, 1e-4 cell resolution); the crossing is refined in float64 below
+            tk = (hk - rays.h_mid).astype(np.float32)
+            c32 = cc.astype(np.float32)[:, :, None]
+            uk = c32[0] + tk * (c32[1] + tk * c32[2])
+            vk = c32[3] + tk * (c32[4] + tk * c32[5])
+            fk = tk - bilinear(z_rel, uk, vk, outside=np.float32(-np.inf))
             below = fk <= 0
             any_b = below.any(axis=1)
             first = np.argmax(below, axis=1)
