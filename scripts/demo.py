@@ -1,16 +1,22 @@
-"""The main job, end to end, on data that ships with the project.
+"""The main job, end to end, on data the project makes or ships (``make demo``).
 
-Now: the acquisition geometry and the height-datum gauge of the real Pleiades pair in
-../shared/data/pleiades-reunion-pair (footprints, incidence angles, disparity rates; how many
-control points the datum needs). Outputs go to --out (JSON reports and a GeoJSON of footprints
-that QGIS opens).
+1. makes a synthetic SatGauge L1 scene (three RPC views + truth; a held-out seed, so the numbers
+   are honest) with ``georay synth``;
+2. reconstructs it with the embedded default GeoRay model (``georay reconstruct``);
+3. scores the DSM and σ against the scene's truth DSM (``georay score``) and writes the report;
+4. corrects the datum with one ground control point (``georay control``) and scores again;
+5. prints the acquisition geometry and height-datum gauge of the real Pleiades pair in
+   ../shared/data (``georay geometry``, ``georay gauge``), and with ``--pleiades`` also
+   reconstructs that pair and compares it with the S2P DSM shipped beside it.
 
-    .venv/bin/python scripts/demo.py --out demo-output
+    .venv/bin/python scripts/demo.py --out demo-output [--pleiades]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import sys
 from pathlib import Path
@@ -19,11 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PAIR = ROOT.parent / "shared" / "data" / "pleiades-reunion-pair"
 
 
-def run(cmd: list[str]) -> dict:
-    """Run one georay command in this process; returns its result outputs."""
-    import contextlib
-    import io
-
+def run(cmd: list[str], quiet_logs: bool = False) -> dict:
+    """Run one georay command in this process, show its log lines; returns its outputs."""
     from georay.cli import main
 
     buf = io.StringIO()
@@ -31,7 +34,7 @@ def run(cmd: list[str]) -> dict:
         code = main(cmd + ["--progress", "json"])
     events = [json.loads(line) for line in buf.getvalue().splitlines() if line.strip()]
     for e in events:
-        if e["event"] == "log" and e["level"] != "debug":
+        if e["event"] == "log" and e["level"] != "debug" and not quiet_logs:
             print("  " + e["message"])
     if code != 0:
         err = next((e for e in events if e["event"] == "error"), {"message": "unknown error"})
@@ -39,34 +42,74 @@ def run(cmd: list[str]) -> dict:
     return events[-1]["outputs"]
 
 
+def headline(label: str, out: dict) -> None:
+    m = out.get("headline", out)
+    keys = [("abs_mae_m", "Abs. MAE", "m"), ("aln_mae_m", "Aln. MAE", "m"), ("pag_c_2.5_pct", "PAG^c 2.5", "%"),
+            ("pag_c_7.5_pct", "PAG^c 7.5", "%"), ("coverage_pct", "coverage", "%"), ("rf_pct", "RF", "%"),
+            ("cov68_pct", "σ cov. 68.3", "%"), ("cov95_pct", "σ cov. 95", "%")]
+    parts = [f"{name} {m[k]:.2f} {unit}" for k, name, unit in keys if m.get(k) is not None]
+    print(f"  {label}: " + ", ".join(parts))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="demo-output")
-    ap.add_argument("--height", type=float, default=2320.0,
-                    help="terrain height of the pair, metres above the ellipsoid (its RPC offset is 1295 m)")
+    ap.add_argument("--seed", type=int, default=9500, help="synthetic scene seed (held out: >= 9000)")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--model", default=None, help="model file (default: the embedded one)")
+    ap.add_argument("--pleiades", action="store_true", help="also reconstruct the real Pleiades pair")
     args = ap.parse_args()
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    images = [str(PAIR / "img_01.tif"), str(PAIR / "img_02.tif")]
-    if not all(Path(p).is_file() for p in images):
-        sys.exit(f"the Pleiades pair is missing: expected {images} (the project's ../shared/data)")
+    scene = out / f"scene_L1_{args.seed}"
+    model = ["--model", args.model] if args.model else []
 
-    print(f"== geometry of the Pleiades pair at h = {args.height:.0f} m")
-    geo = run(["geometry", "--images", *images, "--height", str(args.height),
-               "--out-json", str(out / "geometry.json"), "--out-geojson", str(out / "footprints.geojson")])
-    print("== height-datum gauge of the pair")
-    gauge = run(["gauge", "--images", *images, "--height", str(args.height), "--out-json", str(out / "gauge.json")])
+    print(f"== 1. synthetic L1 scene, seed {args.seed}, {args.size} px, three views -> {scene}")
+    run(["synth", "--tier", "L1", "--seed", str(args.seed), "--size", str(args.size), "--out", str(scene)],
+        quiet_logs=True)
+    views = [str(scene / f"view_{i}.tif") for i in range(3)]
 
-    pair = geo["pairs"][0]
-    print("\nheadline")
-    for v in geo["views"]:
-        print(f"  {v['name']}: zenith {v['zenith_deg']:.2f} deg, azimuth {v['azimuth_deg']:.1f} deg, "
-              f"GSD {v['gsd_col_m']:.3f} m")
-    print(f"  convergence {pair['convergence_deg']:.2f} deg, B/H {pair['base_to_height']:.3f}, "
-          f"disparity rate {pair['disparity_rate_px_per_m']:.3f} px/m")
-    print(f"  datum gauge: constant offset absorbed to {gauge['constant_residual_max_px']:.1e} px, "
-          f"plane to {gauge['plane_residual_max_px']:.1e} px, bump leaves {gauge['bump_residual_min_px']:.2f} px")
-    print(f"\noutputs in {out}/: geometry.json, footprints.geojson, gauge.json")
+    print("== 2. reconstruct with the embedded GeoRay model")
+    rec = run(["reconstruct", "--images", *views, *model, "--out-dsm", str(out / "dsm.tif"),
+               "--out-sigma", str(out / "sigma.tif")])
+    print(f"  {rec['width']} x {rec['height']} cells at {rec['resolution_m']} m (EPSG:{rec['epsg']}), "
+          f"{rec['seconds']:.1f} s on {rec['device']}")
+
+    print("== 3. score against the scene's truth (k = 0 control points)")
+    s0 = run(["score", "--dsm", str(out / "dsm.tif"), "--sigma", str(out / "sigma.tif"),
+              "--reference", str(scene / "truth_dsm.tif"), "--k", "0", "--out-json", str(out / "score_k0.json"),
+              "--out-html", str(out / "report_k0.html"), "--out-error", str(out / "error_k0.tif")], quiet_logs=True)
+
+    print("== 4. one ground control point, then score again (k = 1)")
+    from georay.evaluation import pick_control_points, write_points_csv
+
+    points, crs = pick_control_points(scene / "truth_dsm.tif", 1, args.seed)
+    gcps = write_points_csv(points, out / "control_points.csv")
+    run(["control", "--dsm", str(out / "dsm.tif"), "--gcps", str(gcps), "--gcps-crs", crs,
+         "--height-field", "height_m", "--out", str(out / "dsm_k1.tif"), "--report", str(out / "control.json")])
+    s1 = run(["score", "--dsm", str(out / "dsm_k1.tif"), "--sigma", str(out / "sigma.tif"),
+              "--reference", str(scene / "truth_dsm.tif"), "--k", "1", "--out-json", str(out / "score_k1.json"),
+              "--out-html", str(out / "report_k1.html"), "--out-error", str(out / "error_k1.tif")], quiet_logs=True)
+
+    print("== 5. the real Pleiades pair: geometry and datum gauge")
+    pair = [str(PAIR / "img_01.tif"), str(PAIR / "img_02.tif")]
+    geo = run(["geometry", "--images", *pair, "--height", "2320", "--out-geojson", str(out / "pleiades_footprints.geojson")],
+              quiet_logs=True)
+    gauge = run(["gauge", "--images", *pair, "--height", "2320", "--out-json", str(out / "pleiades_gauge.json")],
+                quiet_logs=True)
+    if args.pleiades:
+        run(["reconstruct", "--images", *pair, *model, "--out-dsm", str(out / "pleiades_dsm.tif"),
+             "--out-sigma", str(out / "pleiades_sigma.tif")])
+
+    print("\nheadline (synthetic L1, held-out seed)")
+    headline("k = 0", s0)
+    headline("k = 1", s1)
+    p = geo["pairs"][0]
+    print(f"  Pleiades pair: convergence {p['convergence_deg']:.1f} deg, disparity rate "
+          f"{p['disparity_rate_px_per_m']:.3f} px/m; a constant datum error is absorbed by pointing to "
+          f"{gauge['constant_residual_max_px']:.0e} px (1 control point fixes it)")
+    print(f"\noutputs in {out}: dsm.tif, sigma.tif, report_k0.html, report_k1.html, error_k*.tif, "
+          "control_points.csv, pleiades_*")
 
 
 if __name__ == "__main__":

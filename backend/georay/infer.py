@@ -63,6 +63,7 @@ class ReconstructJob:
     overlap_px: int = 48
     pointing_correction: bool = True
     estimator: str = "network"  # or "sweep" (classical baseline)
+    sweep_steps: int | None = None  # hypotheses of the sweep baseline (default 64)
     scheduler: str | None = None  # None: in-process; "threads", "local", "tcp://host:port"
     workers: int | None = None
     extra_tags: dict = field(default_factory=dict)
@@ -143,7 +144,7 @@ def make_estimator(spec: dict):
     key = json.dumps(spec, sort_keys=True)
     if key not in _ESTIMATORS:
         if spec["kind"] == "sweep":
-            _ESTIMATORS[key] = SweepEstimator()
+            _ESTIMATORS[key] = SweepEstimator(steps=spec.get("steps") or 64)
         else:
             _ESTIMATORS[key] = NetworkEstimator(spec.get("model"), spec.get("device", "auto"),
                                                 spec.get("fusion"), spec.get("datum"))
@@ -506,7 +507,8 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     reporter.progress(0.01, "opening views")
     ref = views[job.reference_view]
     srcs = [v for i, v in enumerate(views) if i != job.reference_view]
-    spec = {"kind": job.estimator, "model": job.model, "device": job.device, "fusion": job.fusion, "datum": job.datum}
+    spec = {"kind": job.estimator, "model": job.model, "device": job.device, "fusion": job.fusion,
+            "datum": job.datum, "steps": job.sweep_steps}
     if job.estimator not in ("network", "sweep"):
         raise BadInput(f"--estimator {job.estimator!r}: choose network or sweep")
     estimator = make_estimator(spec)  # fails early (and once) on a bad model file

@@ -1,0 +1,48 @@
+"""Helpers of the evaluation protocol (SatGauge control budgets) shared by the scripts.
+
+Control points for a budget k are taken from the reference (truth) DSM the way an analyst picks
+them: spread over the area (one per cell of a ⌈√k⌉ × ⌈√k⌉ layout over its central 80 %) and on
+smooth ground (the least steep of a random sample in each cell), never on a roof edge.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+
+def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]:
+    """k control points (id, x, y, height_m) from a truth DSM; returns them and the DSM's CRS."""
+    import rasterio
+
+    with rasterio.open(truth_path) as ds:
+        z = ds.read(1, masked=True).filled(np.nan).astype(float)
+        transform, crs = ds.transform, ds.crs.to_string()
+    gy, gx = np.gradient(z)
+    rough = np.where(np.isfinite(gx) & np.isfinite(gy), np.hypot(gx, gy), np.inf)
+    h, w = z.shape
+    rng = np.random.default_rng(seed)
+    n = int(np.ceil(np.sqrt(k)))
+    points = []
+    for idx in range(k):
+        i, j = divmod(idx, n)
+        r0, r1 = int(h * (0.1 + 0.8 * i / n)), int(h * (0.1 + 0.8 * (i + 1) / n))
+        c0, c1 = int(w * (0.1 + 0.8 * j / n)), int(w * (0.1 + 0.8 * (j + 1) / n))
+        rr = rng.integers(r0, max(r1, r0 + 1), 64)
+        cc = rng.integers(c0, max(c1, c0 + 1), 64)
+        best = int(np.argmin(rough[rr, cc]))
+        x, y = transform * (cc[best] + 0.5, rr[best] + 0.5)
+        points.append({"id": f"gcp{idx + 1}", "x": float(x), "y": float(y), "height_m": float(z[rr[best], cc[best]])})
+    return points, crs
+
+
+def write_points_csv(points: list[dict], path) -> Path:
+    """Control points as a CSV that ``georay control`` reads (columns id, x, y, height_m)."""
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["id", "x", "y", "height_m"])
+        writer.writeheader()
+        writer.writerows(points)
+    return path

@@ -1,0 +1,152 @@
+"""Held-out evaluation of a GeoRay model on SatGauge-synth (seeds ≥ 9000 only).
+
+For every tier and held-out seed: make the tile (cached), reconstruct it with each method row
+of the seed's ablation table, correct the datum with k = 0, 1, 10 ground control points taken
+from the tile's truth DSM (well spread, on smooth ground, through ``georay.control``), and score
+against the truth DSM with the project's own scorer (``georay.score``). Tile means are
+unweighted, with tile-bootstrap 95 % intervals and paired comparisons (``summarize_tiles``).
+
+    .venv/bin/python scripts/evaluate.py --model resources/models/georay_default.safetensors \\
+        --tiers L1 L2 L3 --seeds 9000-9009 --out runs/eval
+
+Writes ``results.json`` (every tile row and summary) and ``results.md`` (the tables).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: method rows: name → (estimator, fusion, datum)
+METHODS = {
+    "GeoRay": ("network", None, None),
+    "mv-only": ("network", "mv-only", None),
+    "mono-only": ("network", "mono-only", None),
+    "fixed w=0.5": ("network", "fixed:0.5", None),
+    "anchor-only datum": ("network", None, "anchor-only"),
+    "no datum head": ("network", None, "none"),
+    "plane sweep (classical)": ("sweep", None, None),
+}
+BUDGETS = (0, 1, 10)
+HELD_OUT = 9000
+
+
+def parse_seeds(text: str) -> list[int]:
+    a, _, b = text.partition("-")
+    seeds = list(range(int(a), int(b or a) + 1))
+    if min(seeds) < HELD_OUT:
+        sys.exit(f"evaluation uses held-out seeds only (>= {HELD_OUT}); got {text}")
+    return seeds
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default=str(ROOT / "resources" / "models" / "georay_default.safetensors"))
+    ap.add_argument("--tiers", nargs="+", default=["L1", "L2", "L3"])
+    ap.add_argument("--seeds", default="9000-9009")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), help="subset of the method rows")
+    ap.add_argument("--out", default=str(ROOT / "runs" / "eval"))
+    ap.add_argument("--device", default="auto")
+    args = ap.parse_args()
+
+    from georay.control import control_dsm
+    from georay.evaluation import pick_control_points, write_points_csv
+    from georay.infer import ReconstructJob, reconstruct
+    from georay.progress import Reporter
+    from georay.score import headline, score_files, summarize_tiles
+    from georay.synth import make_scene
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = parse_seeds(args.seeds)
+    rows = []
+    quiet = Reporter("quiet")
+    t0 = time.monotonic()
+    for tier in args.tiers:
+        for seed in seeds:
+            tile = out / "tiles" / f"{tier}_{seed}"
+            if not (tile / "scene.json").is_file():
+                make_scene(tier, seed, args.size, 3, tile)
+            truth = tile / "truth_dsm.tif"
+            views = sorted(str(p) for p in tile.glob("view_*.tif"))
+            for name in args.methods:
+                estimator, fusion, datum = METHODS[name]
+                slug = name.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "")
+                rec = out / "rec" / f"{tier}_{seed}" / slug
+                rec.mkdir(parents=True, exist_ok=True)
+                dsm, sig = rec / "dsm.tif", rec / "sigma.tif"
+                if not dsm.is_file():
+                    job = ReconstructJob(images=views, out_dsm=str(dsm), out_sigma=str(sig), model=args.model,
+                                         device=args.device, fusion=fusion, datum=datum, estimator=estimator)
+                    try:
+                        info = reconstruct(job, quiet)
+                    except Exception as exc:  # a failed tile is a result: record it, go on
+                        rows.append({"tier": tier, "seed": seed, "method": name, "k": 0, "error": str(exc)})
+                        print(f"{tier} {seed} {name}: FAILED {exc}", flush=True)
+                        continue
+                    (rec / "reconstruct.json").write_text(json.dumps(info, indent=1))
+                for k in BUDGETS:
+                    scored = dsm
+                    if k:
+                        points, crs = pick_control_points(truth, k, seed * 31 + k)
+                        gcps = write_points_csv(points, rec / f"gcps_k{k}.csv")
+                        scored = rec / f"dsm_k{k}.tif"
+                        control_dsm(dsm, gcps, "height_m", scored, mode="auto", gcps_crs=crs)
+                    result, _, _ = score_files(scored, truth, sigma_path=sig, k=k)
+                    row = {"tier": tier, "seed": seed, "method": name, "k": k, **headline(result.metrics)}
+                    rows.append(row)
+                print(f"{tier} {seed} {name}: k0 abs {rows[-3].get('abs_mae_m')}, k1 abs "
+                      f"{rows[-2].get('abs_mae_m')}, aln {rows[-3].get('aln_mae_m')}  "
+                      f"({time.monotonic() - t0:.0f} s)", flush=True)
+
+    summary = {}
+    for tier in args.tiers:
+        for k in BUDGETS:
+            sel = [{key: v for key, v in dict(r, tile=f"{r['tier']}_{r['seed']}").items()
+                    if key not in ("tier", "seed")}
+                   for r in rows if r["tier"] == tier and r["k"] == k and "error" not in r]
+            if sel:
+                summary[f"{tier}/k={k}"] = summarize_tiles(sel)
+    (out / "results.json").write_text(json.dumps({"rows": rows, "summary": summary, "model": args.model,
+                                                  "seeds": args.seeds, "size": args.size}, indent=1))
+    md = render_markdown(summary, args, rows)
+    (out / "results.md").write_text(md)
+    print(md)
+
+
+COLUMNS = [("abs_mae_m", "Abs. MAE (m)"), ("aln_mae_m", "Aln. MAE (m)"), ("reg", "Reg."),
+           ("pag_c_2.5_pct", "PAG^c 2.5 (%)"), ("pag_c_7.5_pct", "PAG^c 7.5 (%)"), ("coverage_pct", "Cov. (%)"),
+           ("rf_pct", "RF (%)"), ("edge_mae_m", "Edge MAE (m)"), ("cov68_pct", "IC68 (%)"), ("cov95_pct", "IC95 (%)"),
+           ("nll", "NLL"), ("ause_m", "AUSE (m)")]
+
+
+def render_markdown(summary: dict, args, rows) -> str:
+    lines = [f"Held-out SatGauge-synth, seeds {args.seeds}, {args.size} px tiles, 3 views; model `{Path(args.model).name}`.",
+             "Tile means (95 % bootstrap interval over tiles).", ""]
+    for key, s in summary.items():
+        lines += [f"### {key}", "", "| method | n | " + " | ".join(c[1] for c in COLUMNS) + " |",
+                  "|---|---|" + "---|" * len(COLUMNS)]
+        for method, m in s["methods"].items():
+            cells = []
+            for col, _ in COLUMNS:
+                v = m["means"].get(col, {})
+                mean, ci = v.get("mean"), v.get("ci95", [None, None])
+                cells.append("–" if mean is None else f"{mean:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+                             if ci and ci[0] is not None else f"{mean:.2f}")
+            lines.append(f"| {method} | {m['n_tiles']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    failed = [r for r in rows if "error" in r]
+    if failed:
+        lines.append(f"{len(failed)} reconstructions failed: " + "; ".join(
+            f"{r['tier']}_{r['seed']} {r['method']}: {r['error'][:80]}" for r in failed))
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()

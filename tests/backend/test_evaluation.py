@@ -1,0 +1,32 @@
+"""Control points picked from a truth DSM for the SatGauge control budgets."""
+
+import numpy as np
+import rasterio
+from rasterio.transform import from_origin
+
+from georay.control import read_points
+from georay.evaluation import pick_control_points, write_points_csv
+
+
+def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
+    x, y = np.meshgrid(np.arange(200.0), np.arange(200.0))
+    z = 100 + 0.05 * x
+    z[(x % 40 < 10) & (y % 40 < 10)] += 15.0  # boxes: their edges are steep
+    path = tmp_path / "truth.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=200, height=200, count=1, dtype="float32",
+                       crs="EPSG:32631", transform=from_origin(500000, 4000200, 1, 1)) as ds:
+        ds.write(z.astype(np.float32)[None])
+    points, crs = pick_control_points(path, 10, seed=1)
+    assert len(points) == 10 and "32631" in crs
+    xs = np.array([p["x"] for p in points]) - 500000
+    ys = 4000200 - np.array([p["y"] for p in points])
+    assert np.ptp(xs) > 100 and np.ptp(ys) > 100  # spread over the area
+    for p, c, r in zip(points, xs.astype(int), ys.astype(int)):
+        assert abs(p["height_m"] - z[r, c]) < 1e-3
+        window = z[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2]
+        assert np.ptp(window) < 1.0  # never beside a 15 m step
+    again, _ = pick_control_points(path, 10, seed=1)
+    assert again == points
+    csv_path = write_points_csv(points, tmp_path / "gcps.csv")
+    back = read_points(csv_path, "height_m", crs="EPSG:32631")
+    np.testing.assert_allclose(back.h, [p["height_m"] for p in points])

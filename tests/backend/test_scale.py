@@ -1,0 +1,95 @@
+"""Scale-out (issue 7): windows as Dask tasks, a streaming block writer, a worker lost mid-run.
+
+One synthetic 1024 × 1024 px scene (two views) is reconstructed with the classical plane-sweep
+estimator (the windowing, writing and scheduling are what is tested, not the network) in
+process, on a 2-worker LocalCluster, and on a cluster one of whose workers is killed.
+"""
+
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+import rasterio
+
+from georay.infer import BLOCK, ReconstructJob, reconstruct
+from georay.progress import Reporter
+from georay.synth import make_scene
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scene1024")
+    make_scene("L1", 4242, 1024, 2, out)
+    return out
+
+
+def _job(scene, out, **kw):
+    return ReconstructJob(images=[str(scene / "view_0.tif"), str(scene / "view_1.tif")],
+                          out_dsm=str(out / "dsm.tif"), out_sigma=str(out / "sigma.tif"),
+                          estimator="sweep", sweep_steps=24, window_px=256, overlap_px=48, **kw)
+
+
+@pytest.fixture(scope="module")
+def single(scene, tmp_path_factory):
+    out = tmp_path_factory.mktemp("single")
+    res = reconstruct(_job(scene, out), Reporter("quiet"))
+    with rasterio.open(out / "dsm.tif") as ds:
+        return res, ds.read(1, masked=True)
+
+
+def test_single_process_streams_blocks(single):
+    res, dsm = single
+    assert res["windows"] >= 16 and res["scheduler"] == "in-process"
+    # the writer never held more than a strip of blocks, not the whole grid
+    n_blocks = -(-res["width"] // BLOCK) * -(-res["height"] // BLOCK)
+    assert res["peak_open_blocks"] < n_blocks
+    assert res["coverage"] > 0.95 and dsm.count() > 0.5 * dsm.size
+
+
+def test_local_cluster_matches_single_process(scene, single, tmp_path):
+    res, dsm = single
+    out = reconstruct(_job(scene, tmp_path, scheduler="local", workers=2), Reporter("quiet"))
+    assert out["workers"] == 2
+    with rasterio.open(tmp_path / "dsm.tif") as ds:
+        other = ds.read(1, masked=True)
+    assert (other.mask == dsm.mask).all()
+    assert np.abs(other - dsm).max() < 1e-3
+
+
+class _KillOnce(Reporter):
+    """Kills one worker process of a cluster when the third window result comes in."""
+
+    def __init__(self, cluster):
+        super().__init__("quiet")
+        self.cluster = cluster
+        self.killed = None
+
+    def progress(self, fraction, stage=""):
+        if self.killed is None and stage.startswith("inference 3/"):
+            nanny = next(iter(self.cluster.workers.values()))
+            self.killed = nanny.process.pid
+            os.kill(self.killed, signal.SIGKILL)
+
+
+def test_a_worker_killed_mid_run_still_gives_the_full_result(scene, single, tmp_path):
+    from distributed import LocalCluster
+
+    _, dsm = single
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    try:
+        rep = _KillOnce(cluster)
+        job = _job(scene, tmp_path, scheduler=cluster.scheduler_address)
+        box = {}
+        t = threading.Thread(target=lambda: box.setdefault("res", reconstruct(job, rep)))
+        t.start()
+        t.join(timeout=600)
+        assert not t.is_alive()
+    finally:
+        cluster.close()
+    assert rep.killed is not None
+    assert box["res"]["windows"] == single[0]["windows"]
+    with rasterio.open(tmp_path / "dsm.tif") as ds:
+        other = ds.read(1, masked=True)
+    assert (other.mask == dsm.mask).all() and np.abs(other - dsm).max() < 1e-3
