@@ -1,7 +1,7 @@
 """Helpers of the evaluation protocol (SatGauge control budgets) shared by the scripts.
 
 Control points for a budget k are taken from the reference (truth) DSM the way an analyst picks
-them: spread over the area (one per cell of a ⌈√k⌉ × ⌈√k⌉ layout over its central 80 %) and on
+them: spread over the area (one per cell of a ⌈k / ⌈√k⌉⌉ × ⌈√k⌉ layout over its central 80 %) and on
 smooth ground (the least steep of a random sample in each cell), never on a roof edge.
 """
 
@@ -24,12 +24,13 @@ def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]
     rough = np.where(np.isfinite(gx) & np.isfinite(gy), np.hypot(gx, gy), np.inf)
     h, w = z.shape
     rng = np.random.default_rng(seed)
-    n = int(np.ceil(np.sqrt(k)))
+    n_cols = int(np.ceil(np.sqrt(k)))
+    n_rows = int(np.ceil(k / n_cols))
     points = []
     for idx in range(k):
-        i, j = divmod(idx, n)
-        r0, r1 = int(h * (0.1 + 0.8 * i / n)), int(h * (0.1 + 0.8 * (i + 1) / n))
-        c0, c1 = int(w * (0.1 + 0.8 * j / n)), int(w * (0.1 + 0.8 * (j + 1) / n))
+        i, j = divmod(idx, n_cols)
+        r0, r1 = int(h * (0.1 + 0.8 * i / n_rows)), int(h * (0.1 + 0.8 * (i + 1) / n_rows))
+        c0, c1 = int(w * (0.1 + 0.8 * j / n_cols)), int(w * (0.1 + 0.8 * (j + 1) / n_cols))
         rr = rng.integers(r0, max(r1, r0 + 1), 64)
         cc = rng.integers(c0, max(c1, c0 + 1), 64)
         best = int(np.argmin(rough[rr, cc]))
