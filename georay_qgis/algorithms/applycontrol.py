@@ -196,6 +196,8 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
             writer.writerows(cells)
         group = ResultGroup("GeoRay Apply Control")
         load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM corrected (m)", group, 10, with_hillshade=True), self.OUTPUT)
+        if columns:
+            load_on_completion(context, out_csv, StyledResult.create(None, "Control residuals", group, 0))
         results = {self.OUTPUT: out_dsm, self.OUTPUT_RESIDUALS: out_csv, self.OUTPUT_REPORT: out_report}
         results[self.MODE_USED] = str(outputs.get("mode", ""))
         return {**results, **number_outputs(outputs, NUMBERS)}

@@ -128,6 +128,9 @@ def test_apply_control_result_loads_styled_in_its_group(georay_provider, tmp_pat
     assert layer_named("DSM corrected (m) hillshade").renderer().type() == "hillshade"
     node = QgsProject.instance().layerTreeRoot().findLayer(corrected.id())
     assert node.parent().name().startswith("GeoRay Apply Control")
+    residuals = layer_named("Control residuals")
+    assert residuals.featureCount() == 1 and "residual_m" in residuals.fields().names()
+    assert QgsProject.instance().layerTreeRoot().findLayer(residuals.id()).parent() is node.parent()
 
 
 def test_score_error_raster_loads_with_diverging_ramp(georay_provider, tmp_path):
