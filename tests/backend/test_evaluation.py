@@ -20,7 +20,7 @@ def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
     assert len(points) == 10 and "32631" in crs
     xs = np.array([p["x"] for p in points]) - 500000
     ys = 4000200 - np.array([p["y"] for p in points])
-    assert np.ptp(xs) > 100 and np.ptp(ys) > 100  # spread over the area
+    assert np.ptp(xs) > 80 and np.ptp(ys) > 80  # spread over the area (cells span its central 80 %)
     for p, c, r in zip(points, xs.astype(int), ys.astype(int)):
         assert abs(p["height_m"] - z[r, c]) < 1e-3
         window = z[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2]
