@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.georay-installed
 QGIS_ENV := QT_QPA_PLATFORM=offscreen QGIS_PLUGINPATH=$(CURDIR) PYTHONPATH=$(CURDIR)
 DEMO_DIR ?= demo-output
 
-.PHONY: setup system venv test test-backend test-qgis demo geometry-demo plugin bench lint clean
+.PHONY: setup system venv test test-backend test-qgis demo demo-pleiades geometry-demo plugin bench lint clean
 
 setup: system venv
 
@@ -39,8 +39,14 @@ test-qgis: setup
 demo: setup
 	$(VPY) scripts/demo.py --out $(DEMO_DIR)
 
+demo-pleiades: setup
+	$(VPY) scripts/demo.py --out $(DEMO_DIR) --pleiades
+
 geometry-demo: setup
 	$(VPY) -m georay geometry --images ../shared/data/pleiades-reunion-pair/img_01.tif ../shared/data/pleiades-reunion-pair/img_02.tif --progress bar
+
+plugin:
+	$(SYSPY) scripts/build_plugin_zip.py
 
 bench: venv
 	$(VPY) benchmarks/rpc_throughput.py
