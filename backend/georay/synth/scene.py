@@ -214,14 +214,14 @@ def _make(tier: Tier, seed: int, size_px: int, n_views: int, out: Path, bias_px,
     x_c, y_c = float(np.round(x_c / cell) * cell), float(np.round(y_c / cell) * cell)  # on a cell corner
     lon, lat = (float(v) for v in utm_to_lonlat(x_c, y_c, epsg))
     plans = plan_views(tier, rng["views"], lon, lat, base_h, size_px, n_views)
-    bound = _RELIEF_BOUND_M[tier.style]
+    bound = _RELIEF_BOUND_M[tier.style] * region.relief_scale
     h_band = (base_h - bound, base_h + bound + tier.max_building_m + 5.0)
     grid = _grid_for(plans, epsg, x_c, y_c, cell, h_band)
 
     _progress(progress, 0.05, "scene")
     X, Y = grid.centres()
     surface = generate_surface(tier.style, rng["surface"], X - x_c, Y - y_c, cell, base_h, tier.max_building_m,
-                               markers=markers)
+                               markers=markers, relief_scale=region.relief_scale)
     z = np.clip(surface.height_m, h_band[0] + 1.0, h_band[1] - 1.0)
     field = HeightField(z)
     maps = ShadingMaps(surface.albedo, surface.texture_amp, surface_normals(z, cell), sky_openness(z, cell),

@@ -120,13 +120,14 @@ def spectral_noise(rng: np.random.Generator, shape, cell_m: float, beta: float, 
 # Terrain
 # ---------------------------------------------------------------------------------------------
 
-def _terrain(rng, X, Y, cell, style) -> np.ndarray:
+def _terrain(rng, X, Y, cell, style, relief_scale: float = 1.0) -> np.ndarray:
     shape = X.shape
     big = spectral_noise(rng, shape, cell, 3.6, 60.0)
     mid = spectral_noise(rng, shape, cell, 2.6, 8.0, 80.0)
     micro = spectral_noise(rng, shape, cell, 2.0, 1.0, 10.0)
+    big = relief_scale * big
     az = rng.uniform(0, 2 * np.pi)
-    dirx, diry = np.cos(az), np.sin(az)
+    dirx, diry = relief_scale * np.cos(az), relief_scale * np.sin(az)
     if style == "periurban":
         z = rng.uniform(4, 11) * big + 0.5 * mid + 0.08 * micro + rng.uniform(0.0, 0.08) * (dirx * X + diry * Y)
     elif style == "arid":
@@ -698,9 +699,9 @@ def _parcels(rng, cv: _Canvas, n: int, kinds: list[str]) -> np.ndarray:
         elif kind == "soil":
             cv.paint(m, rng.uniform(0.18, 0.3), 0.2, SOIL, win)
         elif kind == "crop":
-            period = rng.uniform(0.8, 3.0)
+            period = rng.uniform(1.5, 4.0)  # drill rows or tramlines, faint
             base = rng.uniform(0.12, 0.28)
-            alb = base * (1 + 0.25 * np.sin(along * 2 * np.pi / period))
+            alb = base * (1 + rng.uniform(0.05, 0.15) * np.sin(along * 2 * np.pi / period))
             cv.paint(m, alb.astype(np.float32), 0.12, CROP, win)
         elif kind == "vineyard":  # trellised rows every 2.2-3 m: a strongly repetitive pattern
             period = rng.uniform(2.2, 3.0)
@@ -814,7 +815,7 @@ def _paint_markers(cv: _Canvas, reserved, clear_m: float) -> list:
 # ---------------------------------------------------------------------------------------------
 
 def generate_surface(style: str, rng: np.random.Generator, X: np.ndarray, Y: np.ndarray, cell_m: float,
-                     base_h_m: float, max_building_m: float, markers=None) -> Surface:
+                     base_h_m: float, max_building_m: float, markers=None, relief_scale: float = 1.0) -> Surface:
     """Build the truth scene of one tile.
 
     Args:
@@ -826,11 +827,12 @@ def generate_surface(style: str, rng: np.random.Generator, X: np.ndarray, Y: np.
         max_building_m: tallest building (m).
         markers: optional (dx, dy) m offsets of bright ground targets (tests): the area around
             each is cleared of objects and levelled.
+        relief_scale: the region's ruggedness (multiplies large-scale relief and slope).
 
     Returns:
         The :class:`Surface`.
     """
-    ground = base_h_m + _terrain(rng, X, Y, cell_m, style)
+    ground = base_h_m + _terrain(rng, X, Y, cell_m, style, relief_scale)
     cv = _Canvas(X, Y, cell_m, ground)
     area_ha = X.size * cell_m ** 2 / 1e4
     extent = min(X.max() - X.min(), Y.max() - Y.min())

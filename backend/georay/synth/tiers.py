@@ -24,13 +24,15 @@ HELD_OUT_SEED = 9000
 
 @dataclass(frozen=True)
 class Region:
-    """A place a tile can lie: centre (lon, lat) degrees, jitter (deg) and ellipsoidal base height."""
+    """A place a tile can lie: centre (lon, lat) degrees, jitter (deg), ellipsoidal base height
+    and how rugged its terrain is relative to the tier's style."""
 
     name: str
     lon: float
     lat: float
     jitter_deg: float
     base_h_m: tuple[float, float]  #: range of the terrain's base height above the ellipsoid (m)
+    relief_scale: float = 1.0  #: multiplies the style's large-scale relief and regional slope
 
 
 @dataclass(frozen=True)
@@ -72,8 +74,8 @@ TIERS: dict[str, Tier] = {
         regions=(
             Region("montpellier-fr", 3.86, 43.62, 0.06, (95.0, 160.0)),
             Region("marseille-hinterland-fr", 5.45, 43.36, 0.06, (150.0, 350.0)),
-            Region("saint-paul-reunion", 55.33, -21.03, 0.03, (350.0, 800.0)),
-            Region("catania-it", 15.03, 37.56, 0.05, (150.0, 420.0)),
+            Region("saint-paul-reunion", 55.33, -21.03, 0.03, (350.0, 800.0), relief_scale=2.2),
+            Region("catania-it", 15.03, 37.56, 0.05, (150.0, 420.0), relief_scale=1.4),
         ),
         gsd_m=0.5, altitude_m=(675e3, 694e3), ref_off_nadir_deg=(2.0, 12.0), max_off_nadir_deg=30.0,
         convergence_deg=(27.0, 33.0), same_pass=True, max_building_m=22.0,
@@ -82,7 +84,7 @@ TIERS: dict[str, Tier] = {
     "L2": Tier(
         name="L2", style="arid",
         regions=(
-            Region("calama-cl", -68.92, -22.46, 0.05, (2270.0, 2500.0)),
+            Region("calama-cl", -68.92, -22.46, 0.05, (2270.0, 2500.0), relief_scale=1.3),
             Region("tucson-us", -110.95, 32.22, 0.08, (720.0, 950.0)),
             Region("isfahan-ir", 51.66, 32.65, 0.08, (1540.0, 1640.0)),
             Region("ouarzazate-ma", -6.91, 30.92, 0.06, (1130.0, 1300.0)),
