@@ -1,0 +1,113 @@
+"""Scale-out benchmark (issue 7): peak memory against area, wall time against workers.
+
+Makes synthetic L1 scenes of 1×, 4× and 16× a base area (two views), reconstructs each in a
+fresh process and on a Dask LocalCluster of 1 and 2 workers, and prints, per run: wall time,
+peak RSS of the process that ran the windows (the in-process run) or of each worker, the number
+of windows and the median seconds per window — the figure that lets a reader estimate a
+20 000² px scene on N workers (windows × seconds per window / N).
+
+    .venv/bin/python benchmarks/scale_out.py [--base 512] [--factors 1 4 16] [--estimator sweep]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import json, resource, sys, time
+from georay.infer import ReconstructJob, reconstruct
+from georay.progress import Reporter
+spec = json.loads(sys.argv[1])
+t0 = time.monotonic()
+res = reconstruct(ReconstructJob(**spec), Reporter("quiet"))
+res["wall_s"] = time.monotonic() - t0
+res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(res))
+"""
+
+
+def worker_peaks(address: str) -> list[float]:
+    from distributed import Client
+
+    with Client(address) as client:
+        peaks = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    return sorted(peaks.values())
+
+
+def run_child(spec: dict) -> dict:
+    out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(spec)], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", type=int, default=512, help="side of the 1x scene, px")
+    ap.add_argument("--factors", type=int, nargs="+", default=[1, 4, 16], help="area factors")
+    ap.add_argument("--estimator", default="sweep", choices=("sweep", "network"))
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--workdir", default=str(ROOT / "runs" / "bench_scale"))
+    args = ap.parse_args()
+
+    from distributed import LocalCluster
+
+    from georay.synth import make_scene
+
+    work = Path(args.workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; estimator {args.estimator}")
+    rows = []
+    for f in args.factors:
+        side = int(round(args.base * math.sqrt(f)))
+        scene = work / f"scene_{side}"
+        if not (scene / "scene.json").is_file():
+            t0 = time.monotonic()
+            make_scene("L1", 4242, side, 2, scene)
+            print(f"made {side} x {side} px scene in {time.monotonic() - t0:.0f} s", flush=True)
+        spec = dict(images=[str(scene / "view_0.tif"), str(scene / "view_1.tif")],
+                    out_dsm=str(scene / "dsm.tif"), out_sigma=str(scene / "sigma.tif"), estimator=args.estimator,
+                    model=args.model, sweep_steps=24, device="cpu")
+        res = run_child(spec)
+        rows.append({"area": f, "side_px": side, "workers": "in-process", "wall_s": res["wall_s"],
+                     "peak_rss_mb": [res["peak_rss_mb"]], "windows": res["windows"],
+                     "s_per_window": res["window_seconds_median"]})
+        print(json.dumps(rows[-1]), flush=True)
+        for n in (1, 2):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+            try:
+                res = run_child(dict(spec, scheduler=cluster.scheduler_address))
+                peaks = worker_peaks(cluster.scheduler_address)
+            finally:
+                cluster.close()
+            rows.append({"area": f, "side_px": side, "workers": n, "wall_s": res["wall_s"],
+                         "peak_rss_mb": peaks, "main_rss_mb": res["peak_rss_mb"], "windows": res["windows"],
+                         "s_per_window": res["window_seconds_median"]})
+            print(json.dumps(rows[-1]), flush=True)
+
+    print("\n| area | scene px | workers | wall s | peak RSS per worker MB | windows | s / window |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        peaks = ", ".join(f"{p:.0f}" for p in r["peak_rss_mb"])
+        print(f"| {r['area']}x | {r['side_px']}² | {r['workers']} | {r['wall_s']:.1f} | {peaks} | {r['windows']} | "
+              f"{r['s_per_window']:.2f} |")
+    big = [r for r in rows if r["workers"] == 2]
+    if big:
+        r = big[-1]
+        n_win = (20000 / 208) ** 2  # 256 px windows with 48 px overlap advance 208 px
+        print(f"\nestimate for one 20000² px reference view: about {n_win:.0f} windows x {r['s_per_window']:.2f} s "
+              f"= {n_win * r['s_per_window'] / 3600:.1f} worker-hours, i.e. {n_win * r['s_per_window'] / 3600 / 8:.1f} h "
+              "on 8 such workers (plus the pre-pass)")
+
+
+if __name__ == "__main__":
+    main()
