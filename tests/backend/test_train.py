@@ -49,6 +49,19 @@ def test_config_uses_the_seed_loss_weights_and_refuses_unknown_keys(tiles, tmp_p
         TrainConfig.from_dict({"sampler": {"crop": 3}})
 
 
+@pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json"])
+def test_shipped_configs_build_their_models(name, tmp_path):
+    from pathlib import Path
+
+    from georay.model import GeoRayModel, ModelConfig, save_model
+
+    cfg = TrainConfig.from_file(Path(__file__).resolve().parents[2] / "configs" / name)
+    assert cfg.loss_weights == SEED_LOSS_WEIGHTS and cfg.sampler["ref_crop_px"] % 2 == 0
+    model = GeoRayModel(ModelConfig.from_dict(cfg.model))
+    size = save_model(model, tmp_path / "m.safetensors").stat().st_size
+    assert size <= 50e6  # the embedded default must stay ≤ 50 MB
+
+
 def test_held_out_seeds_are_refused(tmp_path):
     make_tile(tmp_path / "held_out", seed=9001, size=48)
     with pytest.raises(BadInput, match="held out"):
