@@ -8,7 +8,8 @@ Stages (DESIGN.md §2, §4), all from the images and RPCs alone:
 3. relative pointing correction of each source view to the reference, from tie points pooled
    over sample windows spread across the area (:mod:`georay.matching`): rays become
    consistent, while the common pointing error stays the datum gauge that control points fix;
-4. windowed inference: the reference area is cut into overlapping windows, each an
+4. windowed inference: the reference area is cut into overlapping windows, each with its own
+   height bracket from the sweep heights inside it (:func:`window_bracket`) and each an
    independent task (:func:`run_window`: read its crops, run the estimator, cut its rays at
    the predicted heights and grid them onto the output UTM grid with linear blend weights);
 5. a :class:`BlockWriter` adds each window's weighted cells into 256 × 256 output blocks as
@@ -560,10 +561,11 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     threads = 1 if job.scheduler == "local" else None
     for tr, tc in order:
         twin = (c0 + tc, r0 + tr, tw, th)
-        cells = _cells_of(ref.rpc, twin, bracket, grid)
+        wbracket = window_bracket(sweep, factor, twin, bracket)
+        cells = _cells_of(ref.rpc, twin, wbracket, grid)
         if cells is None:
             continue
-        tasks.append(WindowTask(len(tasks), ref.path, [s.path for s in srcs], ref.rpc, corrected, twin, bracket,
+        tasks.append(WindowTask(len(tasks), ref.path, [s.path for s in srcs], ref.rpc, corrected, twin, wbracket,
                                 spec, grid, cells, job.overlap_px, threads))
         bl = _blocks_of(cells)
         blocks_of[len(tasks) - 1] = bl
@@ -605,6 +607,31 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
         "window_seconds_median": float(np.median(secs)), "peak_open_blocks": writer.peak_blocks,
         "reference_window": list(window), "vertical_datum": job.vertical_datum, **stats,
     }
+
+
+def window_bracket(sweep, factor: int, window, bracket, min_pixels: int = 16) -> tuple[float, float]:
+    """A window's own height bracket from the coarse sweep heights inside it.
+
+    The 2–98 % range of the confident sweep heights over the window (widened by a quarter
+    window for the rays that leave it), plus a margin of max(5 m, 15 % of the span, three sweep
+    steps), clipped to the scene bracket; the scene bracket where the sweep is not confident.
+    Anchored to sweep heights only, so it shifts exactly with the vertical origin.
+    """
+    c0, r0, w, h = window
+    scale = factor * sweep.factor  # full-image pixels per sweep pixel
+    pad_c, pad_r = w / 4, h / 4
+    i0 = max(0, int((r0 - pad_r) // scale))
+    i1 = min(sweep.height_map.shape[0], int(np.ceil((r0 + h + pad_r) / scale)))
+    j0 = max(0, int((c0 - pad_c) // scale))
+    j1 = min(sweep.height_map.shape[1], int(np.ceil((c0 + w + pad_c) / scale)))
+    hs = sweep.height_map[i0:i1, j0:j1]
+    hs = hs[np.isfinite(hs)]
+    if hs.size < min_pixels:
+        return bracket
+    p2, p98 = np.percentile(hs, [2, 98])
+    margin = max(5.0, 0.15 * (p98 - p2), 3 * sweep.step_m)
+    lo, hi = max(bracket[0], p2 - margin), min(bracket[1], p98 + margin)
+    return (float(lo), float(hi)) if hi - lo > 1.0 else bracket
 
 
 def _cells_of(rpc: RPCModel, window, bracket, grid: Grid):

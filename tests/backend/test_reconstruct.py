@@ -113,3 +113,22 @@ def test_image_without_rpc_is_refused(tmp_path, capsys):
     code, events = _run(["reconstruct", "--images", IMAGES[0], str(plain), "--estimator", "sweep",
                          "--out-dsm", str(tmp_path / "d.tif"), "--out-sigma", str(tmp_path / "s.tif")], capsys)
     assert code == 2 and "plain.tif" in events[-1]["message"] and "RPC" in events[-1]["message"]
+
+
+def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
+    from georay.infer import window_bracket
+    from georay.matching import SweepResult
+
+    hm = np.full((64, 64), np.nan)
+    hm[:32] = 100.0
+    hm[32:] = np.linspace(100, 140, 32)[:, None]
+    sweep = SweepResult(50.0, 200.0, 110.0, 0.9, 2.0, hm, 2)
+    flat = window_bracket(sweep, 4, (0, 0, 128, 128), (50.0, 200.0))
+    slope = window_bracket(sweep, 4, (0, 380, 128, 128), (50.0, 200.0))
+    assert flat == pytest.approx((94.0, 106.0))  # 5 m margin around a flat window
+    assert 100 < slope[0] < 115 and 135 < slope[1] < 150
+    shifted = SweepResult(56.5, 206.5, 116.5, 0.9, 2.0, hm + 6.5, 2)
+    assert window_bracket(shifted, 4, (0, 380, 128, 128), (56.5, 206.5)) == pytest.approx(
+        (slope[0] + 6.5, slope[1] + 6.5))
+    empty = SweepResult(50.0, 200.0, 110.0, 0.9, 2.0, np.full((64, 64), np.nan), 2)
+    assert window_bracket(empty, 4, (0, 0, 128, 128), (50.0, 200.0)) == (50.0, 200.0)
