@@ -56,3 +56,17 @@ def test_gauge_command_refuses_tiny_grid(capsys):
     assert code == 2
     last = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert last["event"] == "error" and "--grid" in last["message"]
+
+
+def test_gauge_on_synthetic_pushbroom_cameras(tmp_path):
+    """The same property on SatGauge-synth cameras (oblique L3 views: larger displacements)."""
+    from georay.synth import make_scene
+
+    scene = make_scene("L3", 11, 64, 2, tmp_path)
+    models = [load_rpc(tmp_path / f"view_{i}.tif") for i in range(2)]
+    h0 = 0.5 * (scene["rpc_height_range_m"]["min"] + scene["rpc_height_range_m"]["max"])
+    report = gauge_report(models, [(64, 64), (64, 64)], h0, n=9)
+    assert report["displacement_max_px"] > 20.0  # 50 m at ~0.5-1.5 px/m per view
+    assert report["constant_residual_max_px"] < 1e-3
+    assert report["constant_bump_ratio"] > 1e4
+    assert report["plane_bump_ratio"] > 10
