@@ -76,19 +76,22 @@ def main():
           f"{rec['seconds']:.1f} s on {rec['device']}")
 
     print("== 3. score against the scene's truth (k = 0 control points)")
+    from georay.evaluation import evaluation_reference
+
+    truth = evaluation_reference(scene, out / "truth_eval.tif")  # the truth where every view sees
     s0 = run(["score", "--dsm", str(out / "dsm.tif"), "--sigma", str(out / "sigma.tif"),
-              "--reference", str(scene / "truth_dsm.tif"), "--k", "0", "--out-json", str(out / "score_k0.json"),
+              "--reference", str(truth), "--k", "0", "--out-json", str(out / "score_k0.json"),
               "--out-html", str(out / "report_k0.html"), "--out-error", str(out / "error_k0.tif")], quiet_logs=True)
 
     print("== 4. one ground control point, then score again (k = 1)")
     from georay.evaluation import pick_control_points, write_points_csv
 
-    points, crs = pick_control_points(scene / "truth_dsm.tif", 1, args.seed)
+    points, crs = pick_control_points(truth, 1, args.seed)
     gcps = write_points_csv(points, out / "control_points.csv")
     run(["control", "--dsm", str(out / "dsm.tif"), "--gcps", str(gcps), "--gcps-crs", crs,
          "--height-field", "height_m", "--out", str(out / "dsm_k1.tif"), "--report", str(out / "control.json")])
     s1 = run(["score", "--dsm", str(out / "dsm_k1.tif"), "--sigma", str(out / "sigma.tif"),
-              "--reference", str(scene / "truth_dsm.tif"), "--k", "1", "--out-json", str(out / "score_k1.json"),
+              "--reference", str(truth), "--k", "1", "--out-json", str(out / "score_k1.json"),
               "--out-html", str(out / "report_k1.html"), "--out-error", str(out / "error_k1.tif")], quiet_logs=True)
 
     print("== 5. the real Pleiades pair: geometry and datum gauge")

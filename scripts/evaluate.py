@@ -56,7 +56,7 @@ def main():
     args = ap.parse_args()
 
     from georay.control import control_dsm
-    from georay.evaluation import pick_control_points, write_points_csv
+    from georay.evaluation import evaluation_reference, pick_control_points, write_points_csv
     from georay.infer import ReconstructJob, reconstruct
     from georay.progress import Reporter
     from georay.score import headline, score_files, summarize_tiles
@@ -73,7 +73,9 @@ def main():
             tile = out / "tiles" / f"{tier}_{seed}"
             if not (tile / "scene.json").is_file():
                 make_scene(tier, seed, args.size, 3, tile)
-            truth = tile / "truth_dsm.tif"
+            truth = tile / "truth_eval.tif"  # the truth inside the area every view sees
+            if not truth.is_file():
+                evaluation_reference(tile, truth)
             views = sorted(str(p) for p in tile.glob("view_*.tif"))
             for name in args.methods:
                 estimator, fusion, datum = METHODS[name]

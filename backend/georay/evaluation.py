@@ -47,3 +47,40 @@ def write_points_csv(points: list[dict], path) -> Path:
         writer.writeheader()
         writer.writerows(points)
     return path
+
+
+def evaluation_reference(scene_dir, out_path, shrink_m: float = 5.0) -> Path:
+    """The truth DSM of a synthetic tile restricted to the area every view sees (the tile's AOI).
+
+    A synthetic truth DSM covers a margin beyond every view's footprint; scoring over all of it
+    would count ground no view saw as unpredicted. The evaluation region is the common footprint
+    of the views at the scene's height (in the RPC frame), shrunk by ``shrink_m``; cells outside
+    become nodata. Reads scene.json: evaluation only, never inference.
+    """
+    import json
+
+    import rasterio
+    from rasterio.features import geometry_mask
+    from shapely.geometry import Polygon
+    from shapely.ops import transform as shp_transform
+
+    from georay.geo import lonlat_to_utm
+    from georay.io import write_geotiff
+    from georay.views import View, common_footprint
+
+    scene_dir = Path(scene_dir)
+    scene = json.loads((scene_dir / "scene.json").read_text())
+    views = [View.open(str(p)) for p in sorted(scene_dir.glob("view_*.tif"))]
+    h_rpc = scene["centre"]["h_m"] + scene["datum_offset_m"]["total"]
+    area = common_footprint(views, h_rpc)
+    with rasterio.open(scene_dir / "truth_dsm.tif") as ds:
+        z = ds.read(1, masked=True).filled(np.nan).astype(np.float32)
+        epsg = ds.crs.to_epsg()
+        transform, tags = ds.transform, ds.tags()
+    utm = shp_transform(lambda x, y: lonlat_to_utm(np.asarray(x), np.asarray(y), epsg), area)
+    utm = Polygon(utm.exterior).buffer(-shrink_m)
+    outside = geometry_mask([utm], out_shape=z.shape, transform=transform, invert=False)
+    z[outside] = np.nan
+    write_geotiff(out_path, z, f"EPSG:{epsg}", transform, tags={**tags, "GEORAY_EVALUATION_REGION":
+                                                              "common footprint of the views"}, overviews=False)
+    return Path(out_path)

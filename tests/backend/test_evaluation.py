@@ -30,3 +30,17 @@ def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
     csv_path = write_points_csv(points, tmp_path / "gcps.csv")
     back = read_points(csv_path, "height_m", crs="EPSG:32631")
     np.testing.assert_allclose(back.h, [p["height_m"] for p in points])
+
+
+def test_evaluation_reference_keeps_the_area_every_view_sees(tmp_path):
+    from georay.evaluation import evaluation_reference
+    from georay.synth import make_scene
+
+    make_scene("L1", 5, 64, 3, tmp_path / "s")
+    out = evaluation_reference(tmp_path / "s", tmp_path / "truth_eval.tif")
+    with rasterio.open(tmp_path / "s" / "truth_dsm.tif") as a, rasterio.open(out) as b:
+        full, kept = a.read(1, masked=True), b.read(1, masked=True)
+        assert a.transform == b.transform and a.crs == b.crs
+    assert 0.1 * full.count() < kept.count() < 0.9 * full.count()  # the margin beyond the views is cut
+    both = ~kept.mask
+    np.testing.assert_array_equal(kept[both], full[both])  # heights untouched inside
