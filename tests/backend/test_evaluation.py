@@ -41,6 +41,7 @@ def test_evaluation_reference_keeps_the_area_every_view_sees(tmp_path):
     with rasterio.open(tmp_path / "s" / "truth_dsm.tif") as a, rasterio.open(out) as b:
         full, kept = a.read(1, masked=True), b.read(1, masked=True)
         assert a.transform == b.transform and a.crs == b.crs
-    assert 0.1 * full.count() < kept.count() < 0.9 * full.count()  # the margin beyond the views is cut
+    # a 64 px view at 0.5 m, less the 5 m shrink: about (32 - 10)² m² of 0.25 m² cells; the margin is cut
+    assert 1000 < kept.count() < 0.5 * full.count()
     both = ~kept.mask
     np.testing.assert_array_equal(kept[both], full[both])  # heights untouched inside
