@@ -41,9 +41,8 @@ def reconstruct_ready():
 
 @pytest.fixture(scope="session")
 def model_ready(reconstruct_ready):
-    """Reconstruct with the embedded default needs its weights in resources/models/."""
-    if not list((ROOT / "resources" / "models").glob("*.safetensors")):
-        pytest.skip("no embedded model in resources/models/ yet (the model issue trains and ships it)")
+    """Reconstruct with the embedded default needs its weights in resources/models/ (it ships)."""
+    assert (ROOT / "resources" / "models" / "georay_default.safetensors").is_file(), "the embedded model is missing"
 
 
 def valid(path):
