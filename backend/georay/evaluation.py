@@ -31,8 +31,13 @@ def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]
         i, j = divmod(idx, n_cols)
         r0, r1 = int(h * (0.1 + 0.8 * i / n_rows)), int(h * (0.1 + 0.8 * (i + 1) / n_rows))
         c0, c1 = int(w * (0.1 + 0.8 * j / n_cols)), int(w * (0.1 + 0.8 * (j + 1) / n_cols))
-        rr = rng.integers(r0, max(r1, r0 + 1), 64)
-        cc = rng.integers(c0, max(c1, c0 + 1), 64)
+        cand = np.argwhere(np.isfinite(rough[r0:r1, c0:c1])) + (r0, c0)
+        if not len(cand):  # the cell lies outside the reference's valid area: nearest valid pixels
+            valid = np.argwhere(np.isfinite(rough))
+            centre = ((r0 + r1) / 2, (c0 + c1) / 2)
+            cand = valid[np.argsort(np.hypot(valid[:, 0] - centre[0], valid[:, 1] - centre[1]))[:256]]
+        pick = cand[rng.integers(0, len(cand), 64)]
+        rr, cc = pick[:, 0], pick[:, 1]
         best = int(np.argmin(rough[rr, cc]))
         x, y = transform * (cc[best] + 0.5, rr[best] + 0.5)
         points.append({"id": f"gcp{idx + 1}", "x": float(x), "y": float(y), "height_m": float(z[rr[best], cc[best]])})

@@ -45,3 +45,14 @@ def test_evaluation_reference_keeps_the_area_every_view_sees(tmp_path):
     assert 1000 < kept.count() < 0.5 * full.count()
     both = ~kept.mask
     np.testing.assert_array_equal(kept[both], full[both])  # heights untouched inside
+
+
+def test_control_points_avoid_nodata(tmp_path):
+    z = np.full((120, 120), np.nan, np.float32)
+    z[40:80, 10:110] = 50.0  # valid only in a band: some layout cells are empty
+    path = tmp_path / "band.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=120, height=120, count=1, dtype="float32", nodata=np.nan,
+                       crs="EPSG:32631", transform=from_origin(500000, 4000120, 1, 1)) as ds:
+        ds.write(z[None])
+    points, _ = pick_control_points(path, 10, seed=3)
+    assert len(points) == 10 and all(np.isfinite(p["height_m"]) for p in points)
