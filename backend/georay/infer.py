@@ -458,7 +458,12 @@ def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter) ->
         if not tl:
             raise BadInput(f"no tie points between the reference and {Path(s.path).name}: do the views show the "
                            "same area, without clouds?")
-        res = fit_pointing(ref.rpc, s.rpc, Ties.concat(tl))
+        try:
+            res = fit_pointing(ref.rpc, s.rpc, Ties.concat(tl))
+        except BadInput as exc:  # keep going with the delivered camera, and say so
+            reporter.log(f"pointing {Path(s.path).name}: not corrected ({exc})", "warning")
+            corrected.append(s.rpc)
+            continue
         corrected.append(s.rpc.with_bias(res.bias))
         report.append({"view": Path(s.path).name, "bias": res.bias.to_dict(), "ties": res.n_ties,
                        "inliers": res.n_inliers, "rms_before_px": res.rms_before_px, "rms_after_px": res.rms_after_px})

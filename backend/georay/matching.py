@@ -294,6 +294,12 @@ def fit_pointing(ref: RPCModel, src: RPCModel, ties: Ties) -> PointingResult:
     _, dq = disparity_rate(ref, src, ref_c, ref_r, h)
     e = dq / np.linalg.norm(dq, axis=1, keepdims=True)
     normal = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    # ties whose epipolar search left the cameras' domain (localisation flagged them) are dropped
+    keep = np.isfinite(res).all(axis=1) & np.isfinite(normal).all(axis=1)
+    if keep.sum() < 6:
+        raise BadInput(f"only {int(keep.sum())} usable tie points between the views: the pointing correction "
+                       "cannot be estimated")
+    q, res, normal, n = q[keep], res[keep], normal[keep], int(keep.sum())
     nbar = normal.mean(axis=0)
     nbar /= np.linalg.norm(nbar)
     d = res @ nbar  # signed distance across the epipolar curves, px
