@@ -2,7 +2,8 @@
 
 Control points for a budget k are taken from the reference (truth) DSM the way an analyst picks
 them: spread over the area (one per cell of a ⌈k / ⌈√k⌉⌉ × ⌈√k⌉ layout over its central 80 %) and on
-smooth ground (the least steep of a random sample in each cell), never on a roof edge.
+smooth ground (the least steep of a random sample in each cell), never on a roof edge, and never
+on a perfectly level patch (water, flat roofs).
 """
 
 from __future__ import annotations
@@ -22,6 +23,14 @@ def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]
         transform, crs = ds.transform, ds.crs.to_string()
     gy, gx = np.gradient(z)
     rough = np.where(np.isfinite(gx) & np.isfinite(gy), np.hypot(gx, gy), np.inf)
+    # a perfectly level 5 × 5 patch is water or a flat roof, where no analyst puts a control point
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    filled = np.where(np.isfinite(z), z, np.nanmedian(z))
+    level = (maximum_filter(filled, 5) - minimum_filter(filled, 5)) < 0.02
+    near_level = maximum_filter(level, 5)  # and the pixels just inside its edge
+    if np.isfinite(np.where(near_level, np.inf, rough)).any():
+        rough = np.where(near_level, np.inf, rough)
     h, w = z.shape
     rng = np.random.default_rng(seed)
     n_cols = int(np.ceil(np.sqrt(k)))

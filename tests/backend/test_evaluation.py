@@ -12,6 +12,7 @@ def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
     x, y = np.meshgrid(np.arange(200.0), np.arange(200.0))
     z = 100 + 0.05 * x
     z[(x % 40 < 10) & (y % 40 < 10)] += 15.0  # boxes: their edges are steep
+    z[150:190, 20:60] = 95.0  # a pond: perfectly level, the smoothest place of all
     path = tmp_path / "truth.tif"
     with rasterio.open(path, "w", driver="GTiff", width=200, height=200, count=1, dtype="float32",
                        crs="EPSG:32631", transform=from_origin(500000, 4000200, 1, 1)) as ds:
@@ -25,6 +26,7 @@ def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
         assert abs(p["height_m"] - z[r, c]) < 1e-3
         window = z[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2]
         assert np.ptp(window) < 1.0  # never beside a 15 m step
+        assert p["height_m"] != 95.0  # never on the water
     again, _ = pick_control_points(path, 10, seed=1)
     assert again == points
     csv_path = write_points_csv(points, tmp_path / "gcps.csv")
