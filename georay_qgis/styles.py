@@ -1,6 +1,6 @@
 """Result layers, loaded styled from the QML files in ``resources/styles/`` and grouped.
 
-The QML files carry the colour ramps, legends and blending; their value range is a placeholder
+The QML files carry the colour ramps, legends and blending; their value range is a template
 that :func:`apply_style` replaces with the layer's own range: a 2–98 % cut for the DSM and σ,
 a range symmetric about 0 for an error raster (so that 0 is the ramp's neutral centre).
 """
