@@ -155,13 +155,19 @@ def make_estimator(spec: dict):
 # ----------------------------------------------------------------------------------- windows
 
 def _tiles(length: int, tile: int, overlap: int, stride: int) -> tuple[list[int], int]:
-    """Start offsets of overlapping tiles covering [0, length) (last tile flush with the end)."""
+    """Start offsets and size of the fewest overlapping tiles of at most ``tile`` px covering [0, length).
+
+    The tiles share the length evenly (each overlaps the next by at least ``overlap``), so no
+    tile is spent on a thin remainder; the size is a multiple of the network stride.
+    """
     tile = min(tile, length)
     tile -= tile % stride
-    step = max(stride, tile - overlap)
-    starts = list(range(0, max(length - tile, 0) + 1, step))
-    if starts[-1] + tile < length:
-        starts.append(length - tile)
+    if tile >= length:
+        return [0], tile
+    n = math.ceil((length - overlap) / max(tile - overlap, 1))
+    tile = min(tile, stride * math.ceil((length + (n - 1) * overlap) / (n * stride)))
+    last = length - tile
+    starts = sorted({round(i * last / (n - 1)) for i in range(n)}) if n > 1 else [0]
     return starts, tile
 
 

@@ -17,6 +17,7 @@ Everything is numpy (scipy for sampling and box filters). Image coordinates are 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,43 @@ def _box(a: np.ndarray, size: int) -> np.ndarray:
     return uniform_filter(a, size=size, mode="nearest")
 
 
+def warp_coordinates(ref: RPCModel, src: RPCModel, height_m: float, h: int, w: int, knot_px: int = 8):
+    """Source pixel coordinates of every reference pixel's ray at one height, [h, w] each.
+
+    The rays are traced exactly (localise, then project) on knots every ``knot_px`` pixels and
+    interpolated bilinearly in between: the RPC warp is smooth (polynomial in the normalised
+    coordinates), so over 8 px the interpolation error is far below a thousandth of a pixel,
+    at 1/64 of the cost of tracing every pixel.
+    """
+    if min(h, w) < 2 * knot_px:  # too small to be worth knots: trace every pixel
+        cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+        lon, lat = ref.localize(cols, rows, np.full(cols.shape, height_m))
+        return src.project(lon, lat, np.full(cols.shape, height_m))
+    kc, ac = _knots(w, knot_px)
+    kr, ar = _knots(h, knot_px)
+    C, R = np.meshgrid(kc + 0.5, kr + 0.5)
+    lon, lat = ref.localize(C, R, np.full(C.shape, height_m))
+    qc, qr = src.project(lon, lat, np.full(C.shape, height_m))
+    # separable linear interpolation: [h, nr] @ knots [nr, nc] @ [nc, w]
+    return ar @ qc @ ac.T, ar @ qr @ ac.T
+
+
+@functools.lru_cache(maxsize=16)
+def _knots(n: int, spacing: int) -> tuple[np.ndarray, np.ndarray]:
+    """Knot indices along an axis of n pixels (every ``spacing``, and the last pixel) and the
+    [n, knots] matrix of linear-interpolation weights of every pixel."""
+    knots = np.unique(np.append(np.arange(0, n, spacing), n - 1)).astype(np.float64)
+    x = np.arange(n)
+    i = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, knots.size - 2)
+    t = (x - knots[i]) / (knots[i + 1] - knots[i])
+    m = np.zeros((x.size, knots.size))
+    m[np.arange(x.size), i] = 1.0 - t
+    m[np.arange(x.size), i + 1] = t
+    knots.flags.writeable = False
+    m.flags.writeable = False
+    return knots, m
+
+
 def ncc_volume(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPCModel,
                heights: np.ndarray, patch: int = 5) -> np.ndarray:
     """Normalised cross-correlation of the reference with the source warped at each height.
@@ -67,14 +105,12 @@ def ncc_volume(ref_img: np.ndarray, ref: RPCModel, src_img: np.ndarray, src: RPC
         [K, h, w] NCC in [-1, 1]; NaN where the source does not cover the ray.
     """
     h, w = ref_img.shape
-    cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     r = ref_img.astype(np.float64)
     mr = _box(r, patch)
     vr = np.maximum(_box(r * r, patch) - mr * mr, 0.0)
     out = np.full((len(heights), h, w), np.nan, dtype=np.float32)
     for k, hk in enumerate(heights):
-        lon, lat = ref.localize(cols, rows, np.full(cols.shape, hk))
-        qc, qr = src.project(lon, lat, np.full(cols.shape, hk))
+        qc, qr = warp_coordinates(ref, src, hk, h, w)
         s = sample(src_img, qc, qr).astype(np.float64)
         valid = np.isfinite(s)
         s = np.where(valid, s, 0.0)

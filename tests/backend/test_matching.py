@@ -89,3 +89,20 @@ def test_rasterize_a_flat_surface_fills_the_grid(pair):
 def test_bad_resolution():
     with pytest.raises(BadInput, match="--resolution"):
         grid_for_bounds(32740, 0, 0, 10, 10, 0.0)
+
+
+def test_interpolated_warp_matches_tracing_every_pixel(pair):
+    from georay.matching import warp_coordinates
+
+    (ref_img, _), (ref, src) = pair
+    h, w = 203, 317  # not multiples of the knot spacing
+    cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    for hk in (2250.0, 2330.0, 2400.0):
+        qc, qr = warp_coordinates(ref, src, hk, h, w)
+        lon, lat = ref.localize(cols, rows, np.full(cols.shape, hk))
+        ec, er = src.project(lon, lat, np.full(cols.shape, hk))
+        assert qc.shape == (h, w)
+        assert np.max(np.abs(qc - ec)) < 1e-3 and np.max(np.abs(qr - er)) < 1e-3
+    small = warp_coordinates(ref, src, 2330.0, 9, 12)  # below two knot spacings: traced exactly
+    lon, lat = ref.localize(cols[:9, :12], rows[:9, :12], np.full((9, 12), 2330.0))
+    assert np.allclose(small[0], src.project(lon, lat, np.full((9, 12), 2330.0))[0], atol=1e-9)

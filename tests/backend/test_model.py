@@ -229,6 +229,17 @@ def test_forward_outputs_and_fusion_modes(model, scene):
         model(batch, fusion="fixed:1.5")
 
 
+def test_ray_transformer_in_batches_of_rays_gives_the_same_numbers(model):
+    rt = model.ray_transformer
+    tokens = torch.randn(1, K, 16, 23, 29)  # 667 rays: not a multiple of the inference batch
+    with torch.no_grad():
+        chunked = rt(tokens)
+    with torch.enable_grad():
+        whole = rt(tokens)
+    for a, b in zip(chunked, whole):
+        assert torch.allclose(a, b.detach(), atol=1e-5)
+
+
 def test_config_is_validated():
     with pytest.raises(BadInput, match="unknown key"):
         ModelConfig.from_dict({"num_hypotheses": 8, "colour": "red"})

@@ -132,3 +132,17 @@ def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
         (slope[0] + 6.5, slope[1] + 6.5))
     empty = SweepResult(50.0, 200.0, 110.0, 0.9, 2.0, np.full((64, 64), np.nan), 2)
     assert window_bracket(empty, 4, (0, 0, 128, 128), (50.0, 200.0)) == (50.0, 200.0)
+
+
+@pytest.mark.parametrize("length", [700, 760, 1460, 257, 256, 100, 4001])
+def test_windows_share_the_length_evenly_and_overlap_enough(length):
+    from georay.infer import _tiles
+
+    starts, tile = _tiles(length, 256, 48, 2)
+    assert tile <= 256 and tile % 2 == 0
+    assert starts[0] == 0 and starts[-1] + tile >= length - 1  # covered (an odd pixel may be left at the end)
+    gaps = np.diff(starts)
+    assert np.all(tile - gaps >= 48)  # every seam has the full blend overlap
+    # the fewest windows of at most 256 px that can do that
+    n = len(starts)
+    assert n == 1 or (n - 2) * (256 - 48) + 256 < length  # one fewer could not cover it
