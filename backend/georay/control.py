@@ -11,6 +11,8 @@ RMS distance from it, in the DSM's CRS, for conditioning). The corrected DSM is 
 - Rank-deficient designs are refused with the reason and what would work: affine needs ≥ 3
   points not on one line (minor/major spread ≥ :data:`COLLINEAR_RATIO`) and not all on one spot.
 - Points off the DSM or on nodata are reported and left out.
+- ``robust`` fitting (the default of :func:`control_dsm`) gives blunders zero weight and
+  reports them; ``least-squares`` weighs every point alike.
 - Per point: the residual after correction and the leave-one-out error (the point predicted by
   the fit of the others; None where the others alone are rank-deficient).
 
@@ -36,6 +38,9 @@ MODES = ("auto", "scalar", "affine")
 WELL_SPREAD_RATIO = 0.1
 COLLINEAR_RATIO = 1e-3
 COINCIDENT_M = 1e-3
+FITS = ("robust", "least-squares")
+TUKEY_C = 4.685  # biweight tuning constant: 95 % efficiency for Gaussian residuals
+ROBUST_MIN_SIGMA_M = 0.5  # floor of the robust residual scale: a DSM's own noise at a point
 CONTROL_TAG_PREFIX = "GEORAY_CONTROL_"
 
 
@@ -77,6 +82,8 @@ class Correction:
     origin: tuple[float, float]
     scale: float
     crs: str
+    fit: str = "least-squares"
+    weights: tuple = ()  # per point, 0 for a rejected blunder (robust fit); empty for least squares
 
     def __call__(self, x, y) -> np.ndarray:
         """Δ(x, y) in metres at CRS coordinates x, y (arrays of one shape)."""
@@ -103,6 +110,7 @@ class Correction:
             f"{p}SCALE": repr(self.scale),
             f"{p}PLANE": json.dumps(dict(zip(("alpha", "beta", "gamma"), self.plane))),
             f"{p}CRS": self.crs,
+            f"{p}FIT": self.fit,
         }
 
     def to_dict(self) -> dict:
@@ -114,6 +122,7 @@ class Correction:
             "scale": self.scale,
             "plane": dict(zip(("alpha_m", "beta_m_per_unit", "gamma_m_per_unit"), self.plane)),
             "crs": self.crs,
+            "fit": self.fit,
         }
 
 
@@ -372,32 +381,70 @@ def choose_mode(x: np.ndarray, y: np.ndarray, mode: str) -> tuple[str, str]:
     return "affine", f"affine: {n} well-spread points"
 
 
-def fit_correction(x: np.ndarray, y: np.ndarray, d: np.ndarray, mode: str, crs: str) -> Correction:
-    """Least-squares correction of the differences ``d`` = h − H (metres) at points (x, y).
+def fit_correction(x: np.ndarray, y: np.ndarray, d: np.ndarray, mode: str, crs: str,
+                   fit: str = "least-squares") -> Correction:
+    """Correction of the differences ``d`` = h − H (metres) at points (x, y).
+
+    ``least-squares`` weighs every point alike. ``robust`` (M-estimation with Tukey's biweight,
+    started from the median difference, scale 1.4826·MAD of the residuals but at least
+    :data:`ROBUST_MIN_SIGMA_M`) gives a blunder — a point on a DSM spike, a mistyped height —
+    zero weight once its residual exceeds :data:`TUKEY_C` scales; it needs two redundant points
+    (3 for scalar, 5 for affine) and is least squares below that.
 
     Args:
         x, y: [N] CRS coordinates; d: [N] metres.
         mode: ``"scalar"`` or ``"affine"`` (checked by :func:`check_design`).
+        fit: ``"least-squares"`` or ``"robust"``.
     """
+    if fit not in FITS:
+        raise BadInput(f"--fit {fit!r} is not one of {', '.join(FITS)}")
     check_design(x, y, mode)
     x0, y0 = float(x.mean()), float(y.mean())
     scale = float(np.sqrt(np.mean((x - x0) ** 2 + (y - y0) ** 2))) or 1.0
     if mode == "scalar":
-        coef = (float(np.mean(d)), 0.0, 0.0)
+        design = np.ones((len(x), 1))
     else:
         design = np.stack([np.ones_like(x), (x - x0) / scale, (y - y0) / scale], axis=1)
-        sol, *_ = np.linalg.lstsq(design, d, rcond=None)
-        coef = tuple(float(v) for v in sol)
-    return Correction(mode, coef, (x0, y0), scale, crs)
+    w = np.ones(len(x))
+    if fit == "robust" and len(x) >= design.shape[1] + 2:
+        w = _tukey_weights(design, d)
+    sol = _weighted_solve(design, d, w)
+    coef = tuple(float(v) for v in np.concatenate([sol, np.zeros(3 - sol.size)]))
+    return Correction(mode, coef, (x0, y0), scale, crs, fit, tuple(float(v) for v in w) if fit == "robust" else ())
 
 
-def leave_one_out(x, y, d, mode, crs) -> list:
+def _weighted_solve(design: np.ndarray, d: np.ndarray, w: np.ndarray) -> np.ndarray:
+    sw = np.sqrt(w)
+    sol, *_ = np.linalg.lstsq(design * sw[:, None], d * sw, rcond=None)
+    return sol
+
+
+def _tukey_weights(design: np.ndarray, d: np.ndarray, iterations: int = 100) -> np.ndarray:
+    """IRLS weights of Tukey's biweight; all ones where the inliers could not fix the model."""
+    p = design.shape[1]
+    r = d - np.median(d)
+    w = np.ones(len(d))
+    for _ in range(iterations):
+        sigma = max(1.4826 * float(np.median(np.abs(r))), ROBUST_MIN_SIGMA_M)
+        u = r / (TUKEY_C * sigma)
+        w_new = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+        if np.linalg.matrix_rank(design[w_new > 0]) < p:
+            return np.ones(len(d))  # too few inliers to fit this model: plain least squares
+        r_new = d - design @ _weighted_solve(design, d, w_new)
+        done = np.max(np.abs(r_new - r)) < 1e-9
+        r, w = r_new, w_new
+        if done:
+            break
+    return w
+
+
+def leave_one_out(x, y, d, mode, crs, fit: str = "least-squares") -> list:
     """Per point: d_i − Δ₋ᵢ(x_i, y_i) (metres) with Δ₋ᵢ fitted without point i; None where rank-deficient."""
     out = []
     for i in range(len(x)):
         keep = np.arange(len(x)) != i
         try:
-            corr = fit_correction(x[keep], y[keep], d[keep], mode, crs)
+            corr = fit_correction(x[keep], y[keep], d[keep], mode, crs, fit)
         except BadInput:
             out.append(None)
             continue
@@ -431,7 +478,7 @@ def sample_dsm(dsm: np.ndarray, grid, x: np.ndarray, y: np.ndarray) -> tuple[np.
 
 
 def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "auto", gcps_crs=None,
-                gcps_datum: str | None = None, layer: str | None = None, log=None) -> dict:
+                gcps_datum: str | None = None, layer: str | None = None, log=None, fit: str = "robust") -> dict:
     """Fit the correction from control points and write the corrected DSM (atomically).
 
     The output keeps the input's grid, CRS, dtype, nodata, tiling, compression, band
@@ -448,6 +495,7 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         gcps_datum: vertical datum of the point heights (default: the DSM's); converted to the DSM's.
         layer: GeoPackage layer.
         log: optional callable(message, level).
+        fit: ``robust`` (blunders get zero weight, see :func:`fit_correction`) or ``least-squares``.
 
     Returns:
         The report dict (mode, correction, per-point table, left-out points, RMS figures).
@@ -464,6 +512,8 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     log = log or (lambda message, level="info": None)
     if mode not in MODES:
         raise BadInput(f"--mode {mode!r} is not one of {', '.join(MODES)}")
+    if fit not in FITS:
+        raise BadInput(f"--fit {fit!r} is not one of {', '.join(FITS)}")
     dsm = read_raster(dsm_path, "DSM")
     dsm_datum, datum_source = resolve_datum(None, dsm.tags, dsm.grid.crs, f"DSM {dsm_path}")
     points = read_points(gcps_path, height_field, gcps_crs, layer)
@@ -486,15 +536,23 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     x, y, d = px[used], py[used], h[used] - values[used]
     chosen, why = choose_mode(x, y, mode)
     label = crs_label(dsm.grid.crs)
-    correction = fit_correction(x, y, d, chosen, label)
+    correction = fit_correction(x, y, d, chosen, label, fit)
     residual = d - correction(x, y)
-    loo = leave_one_out(x, y, d, chosen, label)
+    loo = leave_one_out(x, y, d, chosen, label, fit)
     ids = [points.ids[i] for i in np.nonzero(used)[0]]
+    weight = np.asarray(correction.weights) if correction.weights else np.ones(len(ids))
     table = [
         {"id": ids[j], "x": float(x[j]), "y": float(y[j]), "height_m": float(h[used][j]), "dsm_m": float(values[used][j]),
-         "before_m": float(d[j]), "residual_m": float(residual[j]), "loo_m": loo[j]}
+         "before_m": float(d[j]), "residual_m": float(residual[j]), "loo_m": loo[j], "weight": float(weight[j]),
+         "rejected": bool(weight[j] == 0.0)}
         for j in range(len(ids))
     ]
+    rejected = [row["id"] for row in table if row["rejected"]]
+    for row in table:
+        if row["rejected"]:
+            log(f"control point {row['id']} rejected as a blunder: {row['residual_m']:+.2f} m from the fitted "
+                "correction (check its height, or the DSM there)", "warning")
+    inlier = weight > 0
     loo_defined = [v for v in loo if v is not None]
     report = {
         "dsm": str(dsm_path),
@@ -507,10 +565,12 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         "mode_reason": why,
         "correction": correction.to_dict(),
         "k": int(used.sum()),
+        "fit": fit,
         "points": table,
         "left_out": left_out,
+        "rejected": rejected,
         "rms_before_m": float(np.sqrt(np.mean(d**2))),
-        "rms_residual_m": float(np.sqrt(np.mean(residual**2))),
+        "rms_residual_m": float(np.sqrt(np.mean(residual[inlier] ** 2))),
         "loo_rms_m": float(np.sqrt(np.mean(np.square(loo_defined)))) if loo_defined else None,
         "output": str(out_path),
     }

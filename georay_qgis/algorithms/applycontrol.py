@@ -13,6 +13,7 @@ from qgis.core import (
     QgsProcessingFeatureSource,
     QgsProcessingOutputNumber,
     QgsProcessingOutputString,
+    QgsProcessingParameterDefinition,
     QgsProcessingParameterEnum,
     QgsProcessingParameterFeatureSource,
     QgsProcessingParameterField,
@@ -31,6 +32,10 @@ MODES = [
     ("scalar", "scalar (a constant height offset)"),
     ("affine", "affine (a + b·x + c·y)"),
 ]
+FITS = [
+    ("robust", "robust (blunders get zero weight; needs 3+ points for scalar, 5+ for affine)"),
+    ("least-squares", "least squares (every point alike)"),
+]
 ROW_KEYS = ("points",)  # the per-point table of the ``georay control`` report
 # Numbers of the backend's result event, given as algorithm outputs.
 NUMBERS = {
@@ -42,10 +47,10 @@ NUMBERS = {
 }
 
 
-def control_args(dsm, gcps, height_field, mode, out_dsm, report):
+def control_args(dsm, gcps, height_field, mode, out_dsm, report, fit="robust"):
     """The ``georay control`` argument list."""
     return ["--dsm", str(dsm), "--gcps", str(gcps), "--height-field", str(height_field),
-            "--mode", mode, "--out", str(out_dsm), "--report", str(report)]
+            "--mode", mode, "--fit", fit, "--out", str(out_dsm), "--report", str(report)]
 
 
 def _plain(value):
@@ -120,6 +125,7 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
     CONTROL_POINTS = "CONTROL_POINTS"
     HEIGHT_FIELD = "HEIGHT_FIELD"
     MODE = "MODE"
+    FIT = "FIT"
     OUTPUT = "OUTPUT"
     OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
     OUTPUT_REPORT = "OUTPUT_REPORT"
@@ -151,6 +157,9 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
             self.HEIGHT_FIELD, self.tr(f"Height field (m; empty = {HEIGHT_FIELD})"), HEIGHT_FIELD, self.CONTROL_POINTS,
             QgsProcessingParameterField.Numeric, optional=True))
         self.addParameter(QgsProcessingParameterEnum(self.MODE, self.tr("Correction"), [label for _, label in MODES], defaultValue=0))
+        fit = QgsProcessingParameterEnum(self.FIT, self.tr("Fit"), [label for _, label in FITS], defaultValue=0)
+        fit.setFlags(fit.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        self.addParameter(fit)
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT, self.tr("Corrected DSM")))
         self.addParameter(QgsProcessingParameterFileDestination(
             self.OUTPUT_RESIDUALS, self.tr("Residuals per control point"), "CSV files (*.csv)"))
@@ -178,7 +187,8 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
         gcps = QgsProcessingUtils.generateTempFilename("georay_gcps.geojson")
         count = write_points_geojson(source, context, gcps)
         feedback.pushInfo(f"{count} control points, heights from field '{height_field}', mode {mode}.")
-        args = control_args(layer_path(dsm_layer), gcps, height_field, mode, out_dsm, out_report)
+        fit = option_value(FITS, self.parameterAsEnum(parameters, self.FIT, context))
+        args = control_args(layer_path(dsm_layer), gcps, height_field, mode, out_dsm, out_report, fit)
         try:
             outputs = self.run_backend(args, feedback, outputs=[out_dsm, out_report])
         except QgsProcessingException as exc:  # name the layer, not the temporary export

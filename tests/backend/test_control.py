@@ -113,6 +113,33 @@ def test_injected_plane_is_recovered_from_ten_points(scene):
     assert json.loads(tags["GEORAY_CONTROL_PLANE"])["beta"] == pytest.approx(-b, abs=1e-6)
 
 
+def test_robust_fit_rejects_blunders_that_tilt_a_least_squares_plane(scene):
+    tmp, truth, x, y = scene
+    dsm_values = truth + plane(x, y)
+    dsm = write_raster(tmp / "dsm_b.tif", dsm_values, tags={"VERTICAL_DATUM": "ellipsoid"})
+    r, c = _pick(10, seed=4)
+    h = truth[r, c] + np.random.default_rng(1).normal(0.0, 0.2, 10)  # 0.2 m point noise
+    h[2] += 41.0  # two blunders (a DSM spike under a point, a mistyped height)
+    h[7] -= 26.0
+    lon, lat = utm_to_lonlat(x[r, c], y[r, c], EPSG)
+    gcps = write_geojson(tmp / "gcps_b.geojson", lon, lat, h)
+    robust = control_dsm(dsm, gcps, "h", tmp / "robust.tif")
+    plain = control_dsm(dsm, gcps, "h", tmp / "ls.tif", fit="least-squares")
+    assert robust["fit"] == "robust" and plain["fit"] == "least-squares"
+    ids = [p["id"] for p in robust["points"]]
+    assert sorted(robust["rejected"]) == sorted([ids[2], ids[7]]) and plain["rejected"] == []
+    ok = np.isfinite(dsm_values)
+    with rasterio.open(tmp / "robust.tif") as a, rasterio.open(tmp / "ls.tif") as b:
+        err_robust = np.abs(a.read(1)[ok] - truth[ok]).mean()
+        err_plain = np.abs(b.read(1)[ok] - truth[ok]).mean()
+        assert a.tags()["GEORAY_CONTROL_FIT"] == "robust"
+    assert err_robust < 0.25 and err_plain > 2.0
+    assert robust["rms_residual_m"] < 0.4  # over the points kept
+    # too few points to tell a blunder: the robust fit is least squares
+    few = write_geojson(tmp / "gcps_f.geojson", lon[:4], lat[:4], h[:4])
+    assert control_dsm(dsm, few, "h", tmp / "f.tif", fit="robust")["rejected"] == []
+
+
 def test_one_point_removes_a_constant(scene):
     tmp, truth, x, y = scene
     dsm = write_raster(tmp / "dsm.tif", truth + 7.25)

@@ -40,8 +40,9 @@ def test_control_args(qgis_app):
     from georay_qgis.algorithms.applycontrol import control_args
 
     assert control_args("d.tif", "p.geojson", "height_m", "affine", "o.tif", "r.json") == [
-        "--dsm", "d.tif", "--gcps", "p.geojson", "--height-field", "height_m", "--mode", "affine",
+        "--dsm", "d.tif", "--gcps", "p.geojson", "--height-field", "height_m", "--mode", "affine", "--fit", "robust",
         "--out", "o.tif", "--report", "r.json"]
+    assert control_args("d.tif", "p.geojson", "h", "auto", "o.tif", "r.json", "least-squares")[9] == "least-squares"
 
 
 def test_score_args(qgis_app):

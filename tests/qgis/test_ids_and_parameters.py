@@ -5,7 +5,7 @@ import pytest
 EXPECTED = {
     "reconstruct": ["VIEWS", "REFERENCE_VIEW", "AOI", "AOI_LAYER", "RESOLUTION", "DEVICE", "MODEL",
                     "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA"],
-    "applycontrol": ["DSM", "CONTROL_POINTS", "HEIGHT_FIELD", "MODE", "OUTPUT", "OUTPUT_RESIDUALS", "OUTPUT_REPORT"],
+    "applycontrol": ["DSM", "CONTROL_POINTS", "HEIGHT_FIELD", "MODE", "FIT", "OUTPUT", "OUTPUT_RESIDUALS", "OUTPUT_REPORT"],
     "scoreagainstreference": ["DSM", "SIGMA", "REFERENCE", "REFERENCE_POINTS", "REFERENCE_FILE", "REFERENCE_CRS",
                               "REFERENCE_DATUM", "DSM_DATUM", "CONTROL_K", "OUTPUT_HTML", "OUTPUT_JSON", "OUTPUT_ERROR"],
     "gaugediagnostics": ["VIEWS", "HEIGHT", "OUTPUT_JSON"],

@@ -21,6 +21,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--height-field", required=True, help="attribute holding each point's height (metres)")
     parser.add_argument("--mode", choices=("auto", "scalar", "affine"), default="auto",
                         help="scalar (span{1}), affine (span{1,x,y}), or auto: scalar for 1-2 points, affine for 3+ well-spread")
+    parser.add_argument("--fit", choices=("robust", "least-squares"), default="robust",
+                        help="robust (default: blunders, e.g. a point on a DSM spike, get zero weight and are "
+                             "reported; needs 3+ points for scalar, 5+ for affine) or least-squares")
     parser.add_argument("--gcps-crs", help="CRS of the points (default: the file's; EPSG:4326 for CSV)")
     parser.add_argument("--gcps-datum", choices=("ellipsoid", "egm96"),
                         help="vertical datum of the point heights (default: the DSM's)")
@@ -42,10 +45,11 @@ def run(args, reporter) -> dict:
         raise BadInput(f"--out {args.out} is the input DSM: choose another file")
     reporter.progress(0.0, "control")
     report = control_dsm(args.dsm, args.gcps, args.height_field, args.out, mode=args.mode, gcps_crs=args.gcps_crs,
-                         gcps_datum=args.gcps_datum, layer=args.gcps_layer,
+                         gcps_datum=args.gcps_datum, layer=args.gcps_layer, fit=args.fit,
                          log=lambda message, level="info": reporter.log(message, level))
     reporter.log(f"mode {report['mode_reason']}; RMS {report['rms_before_m']:.3f} m before, "
-                 f"{report['rms_residual_m']:.3f} m after", "info")
+                 f"{report['rms_residual_m']:.3f} m after ({report['fit']} fit"
+                 f"{', rejected: ' + ', '.join(map(str, report['rejected'])) if report['rejected'] else ''})", "info")
     outputs = {
         "dsm": str(args.out),
         "mode": report["mode"],
@@ -55,6 +59,7 @@ def run(args, reporter) -> dict:
         "rms_residual_m": report["rms_residual_m"],
         "loo_rms_m": report["loo_rms_m"],
         "left_out": len(report["left_out"]),
+        "rejected": report["rejected"],
     }
     if args.report:
         write_json(args.report, report)
