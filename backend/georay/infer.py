@@ -60,7 +60,7 @@ class ReconstructJob:
     vertical_datum: str = "ellipsoid"
     fusion: str | None = None
     datum: str | None = None
-    window_px: int = 256
+    window_px: int = 160  # windows of this size fit a CPU cache best (BENCHMARKS.md)
     overlap_px: int = 48
     pointing_correction: bool = True
     estimator: str = "network"  # or "sweep" (classical baseline)
@@ -155,17 +155,17 @@ def make_estimator(spec: dict):
 # ----------------------------------------------------------------------------------- windows
 
 def _tiles(length: int, tile: int, overlap: int, stride: int) -> tuple[list[int], int]:
-    """Start offsets and size of the fewest overlapping tiles of at most ``tile`` px covering [0, length).
+    """Start offsets and size of the fewest ``tile``-px tiles covering [0, length) with ``overlap``.
 
-    The tiles share the length evenly (each overlaps the next by at least ``overlap``), so no
-    tile is spent on a thin remainder; the size is a multiple of the network stride.
+    Every tile has the same size (a multiple of the network stride), so a window's memory is the
+    same whatever the area; the starts are spread evenly, so the overlaps share the slack rather
+    than one thin tile at the end.
     """
     tile = min(tile, length)
     tile -= tile % stride
     if tile >= length:
         return [0], tile
     n = math.ceil((length - overlap) / max(tile - overlap, 1))
-    tile = min(tile, stride * math.ceil((length + (n - 1) * overlap) / (n * stride)))
     last = length - tile
     starts = sorted({round(i * last / (n - 1)) for i in range(n)}) if n > 1 else [0]
     return starts, tile
@@ -440,9 +440,14 @@ def _pointing_windows(window, size: int = 768, n: int = 3):
     return [(int(c), int(r), min(size, w), min(size, h)) for r in rs for c in cs]
 
 
-def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter) -> tuple[list[RPCModel], list]:
-    """Each source RPC corrected to the reference, ties pooled over sample windows."""
-    from georay.matching import Ties, fit_pointing, match_ties, sweep_bracket
+def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter, sweep=None,
+                      factor: int = 1) -> tuple[list[RPCModel], list]:
+    """Each source RPC corrected to the reference, ties pooled over sample windows.
+
+    Each sample window's ties are matched at its own sweep heights; the scene's sweep (run on
+    images decimated by ``factor``) serves where it is as fine as a sample's own sweep would be.
+    """
+    from georay.matching import COARSE_PX, Ties, fit_pointing, match_ties, sweep_bracket
 
     samples = _pointing_windows(window)
     ties = [[] for _ in srcs]
@@ -452,10 +457,14 @@ def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter) ->
         wins = [source_window(ref.rpc, s.rpc, sw, bracket, margin_px=8) for s in srcs]
         imgs = [s.read(*x) for s, x in zip(srcs, wins)]
         crops = [s.rpc.crop(x[0], x[1]) for s, x in zip(srcs, wins)]
-        try:
-            local = sweep_bracket(ref_img, ref_crop, imgs, crops, within=bracket)
-        except BadInput:
-            continue  # a featureless sample window (water, cloud): the others carry the fit
+        local_factor = max(1, round(max(ref_img.shape) / COARSE_PX) // 2)  # what sweep_bracket(within=) uses
+        if sweep is not None and factor * sweep.factor <= local_factor:
+            local = sweep.view(sw[0], sw[1], factor)
+        else:
+            try:
+                local = sweep_bracket(ref_img, ref_crop, imgs, crops, within=bracket)
+            except BadInput:
+                continue  # a featureless sample window (water, cloud): the others carry the fit
         for i, (img, crop, x) in enumerate(zip(imgs, crops, wins)):
             t = match_ties(ref_img, ref_crop, img, crop, local)
             ties[i].append(t.shifted((sw[0], sw[1]), (x[0], x[1])))
@@ -550,7 +559,7 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     corrected = [s.rpc for s in srcs]
     if job.pointing_correction:
         reporter.progress(0.06, "pointing correction")
-        corrected, pointing = _correct_pointing(ref, srcs, window, bracket, reporter)
+        corrected, pointing = _correct_pointing(ref, srcs, window, bracket, reporter, sweep, factor)
 
     # the output grid: UTM zone of the area's centre, north-up, the reference GSD by default
     epsg = utm_epsg(region.centroid.x, region.centroid.y)

@@ -135,13 +135,26 @@ class SweepResult:
     step_m: float
     height_map: np.ndarray  # [h, w] best height per coarse pixel (NaN where not confident)
     factor: int  # reference pixels per coarse pixel
+    origin: tuple[float, float] = (0.0, 0.0)  # (col, row) of this view's pixel 0 in the swept image
+    scale: float = 1.0  # this view's pixels per pixel of the swept image
 
     def height_at(self, col, row) -> np.ndarray:
         """Sweep height at reference pixel coordinates (nearest coarse pixel; median where unknown)."""
-        i = np.clip((np.asarray(row) // self.factor).astype(int), 0, self.height_map.shape[0] - 1)
-        j = np.clip((np.asarray(col) // self.factor).astype(int), 0, self.height_map.shape[1] - 1)
+        col = (np.asarray(col) + self.origin[0] * self.scale) / (self.scale * self.factor)
+        row = (np.asarray(row) + self.origin[1] * self.scale) / (self.scale * self.factor)
+        i = np.clip((row // 1).astype(int), 0, self.height_map.shape[0] - 1)
+        j = np.clip((col // 1).astype(int), 0, self.height_map.shape[1] - 1)
         h = self.height_map[i, j]
         return np.where(np.isfinite(h), h, self.median_m)
+
+    def view(self, col0: float, row0: float, scale: float = 1.0) -> SweepResult:
+        """The same sweep for a crop at (col0, row0) of an image ``scale`` × this one's size (e.g. a
+        full-resolution window of a sweep run on a decimated image)."""
+        import dataclasses
+
+        return dataclasses.replace(self, origin=(self.origin[0] + col0 / (scale * self.scale),
+                                                 self.origin[1] + row0 / (scale * self.scale)),
+                                   scale=self.scale * scale)
 
 
 def _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, parallax_step_px, patch, max_k=512):
@@ -171,8 +184,11 @@ def _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, parallax_step_px, 
     return heights, best, confident, heights[1] - heights[0]
 
 
+COARSE_PX = 128  # stage-1 sweep image size across, px
+
+
 def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray], srcs: list[RPCModel],
-                  coarse_px: int = 128, margin_m: float | None = None, patch: int = 7,
+                  coarse_px: int = COARSE_PX, margin_m: float | None = None, patch: int = 7,
                   within: tuple[float, float] | None = None) -> SweepResult:
     """Height bracket of a tile from its images and RPCs alone.
 

@@ -61,6 +61,8 @@ class TrainConfig:
         sampler: :class:`georay.model.tiles.SamplerConfig` fields (crops, views, δ-shift, bracket).
         loss_weights: λ of the six losses (default: the seed's).
         model: :class:`georay.model.config.ModelConfig` fields.
+        init: optional model file (safetensors, same ``model`` configuration) whose weights start
+            the run — fine-tuning with a fresh optimiser and schedule; ignored by ``--resume``.
     """
 
     data: list[str] = field(default_factory=list)
@@ -82,6 +84,7 @@ class TrainConfig:
     sampler: dict[str, Any] = field(default_factory=dict)
     loss_weights: dict[str, float] = field(default_factory=lambda: dict(SEED_LOSS_WEIGHTS))
     model: dict[str, Any] = field(default_factory=dict)
+    init: str | None = None
 
     @classmethod
     def from_file(cls, path: str | Path) -> TrainConfig:
@@ -229,6 +232,13 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     k, stride = model_cfg.num_hypotheses, model_cfg.backbone.stride
     sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed)
     start = 0
+    if cfg.init and not resume:
+        init_cfg, tensors, _ = read_checkpoint(cfg.init)
+        if init_cfg.to_dict() != model_cfg.to_dict():
+            raise BadInput(f"init model {cfg.init} has another model configuration than this run's 'model': "
+                           "copy its configuration (the .config.json beside it) into the training configuration")
+        load_weights(model, tensors, cfg.init)
+        log(f"weights initialised from {cfg.init}")
     if resume:
         latest = _latest(out_dir)
         if latest is None:

@@ -139,10 +139,23 @@ def test_windows_share_the_length_evenly_and_overlap_enough(length):
     from georay.infer import _tiles
 
     starts, tile = _tiles(length, 256, 48, 2)
-    assert tile <= 256 and tile % 2 == 0
+    assert tile == min(256, length - length % 2)  # one window size whatever the length: flat memory
     assert starts[0] == 0 and starts[-1] + tile >= length - 1  # covered (an odd pixel may be left at the end)
     gaps = np.diff(starts)
     assert np.all(tile - gaps >= 48)  # every seam has the full blend overlap
-    # the fewest windows of at most 256 px that can do that
+    assert np.ptp(gaps) <= 1 if len(gaps) else True  # the slack is shared evenly
     n = len(starts)
     assert n == 1 or (n - 2) * (256 - 48) + 256 < length  # one fewer could not cover it
+
+
+def test_a_sweep_viewed_through_a_crop_of_the_full_resolution_image():
+    from georay.matching import SweepResult
+
+    hm = np.arange(64 * 64, dtype=float).reshape(64, 64)
+    sweep = SweepResult(0.0, 1.0, 0.5, 1.0, 1.0, hm, 2)  # swept on an image decimated 4x: 8 full px per cell
+    crop = sweep.view(40, 24, 4)  # a full-resolution window at (40, 24)
+    cols, rows = np.array([0.5, 7.9, 100.0]), np.array([0.5, 3.0, 50.0])
+    assert np.array_equal(crop.height_at(cols, rows), sweep.height_at((40 + cols) / 4, (24 + rows) / 4))
+    assert crop.height_at(0.5, 0.5) == hm[24 // 8, 40 // 8]
+    twice = crop.view(16, 8)  # a crop of that window, same scale
+    assert np.array_equal(twice.height_at(cols, rows), crop.height_at(16 + cols, 8 + rows))

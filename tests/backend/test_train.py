@@ -182,6 +182,20 @@ def test_resume_continues_exactly(tiles, tmp_path):
               resume=True)
 
 
+def test_init_starts_from_a_model_file_with_a_fresh_schedule(tiles, tmp_path):
+    first = train(config(tiles, tmp_path / "a", steps=2))
+    zero = train(config(tiles, tmp_path / "z", steps=1, lr=0.0, warmup_steps=1, init=first["model"]))
+    a, _ = load_model(first["model"])
+    z, _ = load_model(zero["model"])  # lr 0: the weights it started from, unchanged
+    for (name, pa), pz in zip(a.state_dict().items(), z.state_dict().values()):
+        assert torch.equal(pa, pz), name
+    fresh = train(config(tiles, tmp_path / "f", steps=1, lr=0.0, warmup_steps=1))
+    f, _ = load_model(fresh["model"])
+    assert not all(torch.equal(pa, pf) for pa, pf in zip(a.state_dict().values(), f.state_dict().values()))
+    with pytest.raises(BadInput, match="another model configuration"):
+        train(config(tiles, tmp_path / "x", steps=1, init=first["model"], model=dict(TINY_MODEL, token_dim=8)))
+
+
 def test_cli_train(tiles, tmp_path, capsys):
     from georay.cli import main
 

@@ -23,7 +23,8 @@ def add_arguments(p):
     p.add_argument("--estimator", choices=("network", "sweep"), default="network",
                    help="network (GeoRay, default) or sweep (classical plane-sweep baseline)")
     p.add_argument("--no-pointing-correction", action="store_true", help="skip the relative pointing correction")
-    p.add_argument("--window", type=int, default=256, help="inference window, reference pixels")
+    p.add_argument("--window", type=int, default=160,
+                   help="inference window, reference pixels (160: the fastest per pixel on a CPU, cache-sized)")
     p.add_argument("--overlap", type=int, default=48, help="overlap of neighbouring windows, pixels")
     p.add_argument("--scheduler", default=None,
                    help="where windows run: in-process (default), threads, local (a Dask LocalCluster) or "
