@@ -6,7 +6,7 @@ peak RSS of the process that ran the windows (the in-process run) or of each wor
 of windows and the median seconds per window — the figure that lets a reader estimate a
 20 000² px scene on N workers (windows × seconds per window / N).
 
-    .venv/bin/python benchmarks/scale_out.py [--base 512] [--factors 1 4 16] [--estimator sweep]
+    .venv/bin/python benchmarks/scale_out.py [--base 512] [--factors 1 4 16] [--estimator network|sweep]
 """
 
 from __future__ import annotations
@@ -54,7 +54,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", type=int, default=512, help="side of the 1x scene, px")
     ap.add_argument("--factors", type=int, nargs="+", default=[1, 4, 16], help="area factors")
-    ap.add_argument("--estimator", default="sweep", choices=("sweep", "network"))
+    ap.add_argument("--estimator", default="network", choices=("network", "sweep"),
+                    help="network: the embedded default (default); sweep: the classical baseline")
     ap.add_argument("--model", default=None)
     ap.add_argument("--workdir", default=str(ROOT / "runs" / "bench_scale"))
     args = ap.parse_args()
@@ -100,14 +101,18 @@ def main():
         peaks = ", ".join(f"{p:.0f}" for p in r["peak_rss_mb"])
         print(f"| {r['area']}x | {r['side_px']}² | {r['workers']} | {r['wall_s']:.1f} | {peaks} | {r['windows']} | "
               f"{r['s_per_window']:.2f} |")
-    big = [r for r in rows if r["workers"] == 2]
-    if big:
-        r = big[-1]
-        n_win = (20000 / 208) ** 2  # 256 px windows with 48 px overlap advance 208 px
-        print(f"\nestimate for one 20000² px reference view: about {n_win:.0f} windows x {r['s_per_window']:.2f} s "
-              f"= {n_win * r['s_per_window'] / 3600:.1f} worker-hours, i.e. {n_win * r['s_per_window'] / 3600 / 8:.1f} h "
-              "on 8 such workers (plus the pre-pass)")
+    one = [r for r in rows if r["workers"] == 1]
+    if one:
+        from georay.infer import ReconstructJob, _tiles
 
+        job = ReconstructJob(images=[], out_dsm="", out_sigma="")
+        starts, _ = _tiles(20000, job.window_px, job.overlap_px, 2)
+        n_win = len(starts) ** 2
+        per = one[-1]["s_per_window"]  # one single-threaded worker, largest scene
+        print(f"\nestimate for one 20000² px reference view: {n_win} windows of {job.window_px} px x {per:.2f} s "
+              f"(one single-threaded worker) = {n_win * per / 3600:.1f} worker-hours: "
+              + ", ".join(f"{n_win * per / 3600 / n:.1f} h on {n} workers" for n in (2, 8, 32))
+              + " (plus the pre-pass: sweep on a decimated view and the pointing samples)")
 
 if __name__ == "__main__":
     main()

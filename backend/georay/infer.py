@@ -63,6 +63,7 @@ class ReconstructJob:
     window_px: int = 160  # windows of this size fit a CPU cache best (BENCHMARKS.md)
     overlap_px: int = 48
     pointing_correction: bool = True
+    calibrate_sigma: bool = True  # apply the model's σ calibration (scripts/calibrate_sigma.py), if it has one
     estimator: str = "network"  # or "sweep" (classical baseline)
     sweep_steps: int | None = None  # hypotheses of the sweep baseline (default 64)
     scheduler: str | None = None  # None: in-process; "threads", "local", "tcp://host:port"
@@ -75,7 +76,7 @@ class ReconstructJob:
 class NetworkEstimator:
     """The GeoRay network on one window (its ``infer``), on the chosen device."""
 
-    def __init__(self, model_path: str | None, device: str = "auto", fusion=None, datum=None):
+    def __init__(self, model_path: str | None, device: str = "auto", fusion=None, datum=None, calibrate=True):
         from georay.model.checkpoint import load_model, resolve_device
 
         path = Path(model_path) if model_path else DEFAULT_MODEL
@@ -87,12 +88,16 @@ class NetworkEstimator:
         self.stride = self.model.stride
         self.fusion, self.datum = fusion, datum
         self.name = f"georay:{path.name}"
+        # σ' = √((a·σ)² + b²), fitted for the model's own fusion and datum head; not for ablations
+        cal = self.info.get("sigma_calibration") if calibrate and fusion is None and datum is None else None
+        self.sigma_scale, self.sigma_floor_m = (cal["scale"], cal["datum_m"]) if cal else (1.0, 0.0)
 
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket):
         out = self.model.infer(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
                                fusion=self.fusion, datum=self.datum, device=self.device)
         keep = out["valid"] | (self.fusion == "mono-only")
-        return np.where(keep, out["height_m"], np.nan), out["sigma_m"].astype(np.float64)
+        sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), self.sigma_floor_m)
+        return np.where(keep, out["height_m"], np.nan), sigma
 
 
 class SweepEstimator:
@@ -148,7 +153,7 @@ def make_estimator(spec: dict):
             _ESTIMATORS[key] = SweepEstimator(steps=spec.get("steps") or 64)
         else:
             _ESTIMATORS[key] = NetworkEstimator(spec.get("model"), spec.get("device", "auto"),
-                                                spec.get("fusion"), spec.get("datum"))
+                                                spec.get("fusion"), spec.get("datum"), spec.get("calibrate", True))
     return _ESTIMATORS[key]
 
 
@@ -529,7 +534,7 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     ref = views[job.reference_view]
     srcs = [v for i, v in enumerate(views) if i != job.reference_view]
     spec = {"kind": job.estimator, "model": job.model, "device": job.device, "fusion": job.fusion,
-            "datum": job.datum, "steps": job.sweep_steps}
+            "datum": job.datum, "steps": job.sweep_steps, "calibrate": job.calibrate_sigma}
     if job.estimator not in ("network", "sweep"):
         raise BadInput(f"--estimator {job.estimator!r}: choose network or sweep")
     estimator = make_estimator(spec)  # fails early (and once) on a bad model file
@@ -599,7 +604,9 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     tags = {
         "GEORAY_MODEL": estimator.name, "GEORAY_VIEWS": ",".join(Path(p).name for p in job.images),
         "GEORAY_REFERENCE_VIEW": Path(ref.path).name, "VERTICAL_DATUM": job.vertical_datum,
-        "GEORAY_CONTROL_K": "0", "GEORAY_BRACKET_M": f"{sweep.lo_m:.3f},{sweep.hi_m:.3f}",
+        "GEORAY_CONTROL_K": "0",
+        "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": getattr(estimator, "sigma_scale", 1.0),
+                                                "datum_m": getattr(estimator, "sigma_floor_m", 0.0)}), "GEORAY_BRACKET_M": f"{sweep.lo_m:.3f},{sweep.hi_m:.3f}",
         "GEORAY_POINTING": json.dumps(pointing), "GEORAY_JOB": json.dumps(asdict(job)), "UNITS": "metre",
         **job.extra_tags,
     }

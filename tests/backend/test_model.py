@@ -267,6 +267,22 @@ def test_checkpoint_rebuilds_its_own_model(model, scene, tmp_path):
     assert np.array_equal(a["height_m"], b["height_m"])
 
 
+def test_sigma_calibration_of_a_model_file_is_applied_to_its_own_modes_only(model, scene, tmp_path):
+    from georay.infer import NetworkEstimator
+
+    cal = {"scale": 1.7, "datum_m": 0.8}
+    path = save_model(model, tmp_path / "cal.safetensors", {"sigma_calibration": cal})
+    ref, src = crops(scene)
+    rpcs = scene["rpcs"]
+    args = (ref, src, rpcs[0], rpcs[1:], REF_WIN, scene["src_windows"], scene["bracket"])
+    raw = run(model, scene)["sigma_m"].astype(np.float64)
+    h, sigma = NetworkEstimator(str(path), "cpu")(*args)
+    assert np.allclose(sigma, np.hypot(1.7 * raw, 0.8), rtol=1e-6)
+    assert np.allclose(NetworkEstimator(str(path), "cpu", calibrate=False)(*args)[1], raw, rtol=1e-6)
+    assert np.allclose(NetworkEstimator(str(path), "cpu", fusion="mv-only")(*args)[1],
+                       run(model, scene, fusion="mv-only")["sigma_m"], rtol=1e-6)  # ablations: raw σ
+
+
 def test_corrupted_or_foreign_checkpoints_are_refused(model, tmp_path):
     from safetensors.torch import save_file
 

@@ -49,7 +49,8 @@ def test_config_uses_the_seed_loss_weights_and_refuses_unknown_keys(tiles, tmp_p
         TrainConfig.from_dict({"sampler": {"crop": 3}})
 
 
-@pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json"])
+@pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
+                                  "embedded_default_stage2.json"])
 def test_shipped_configs_build_their_models(name, tmp_path):
     from pathlib import Path
 
@@ -60,6 +61,11 @@ def test_shipped_configs_build_their_models(name, tmp_path):
     model = GeoRayModel(ModelConfig.from_dict(cfg.model))
     size = save_model(model, tmp_path / "m.safetensors").stat().st_size
     assert size <= 50e6  # the embedded default must stay ≤ 50 MB
+    if name.startswith("embedded_default"):  # the shipped model is what these recipes build
+        from georay.infer import DEFAULT_MODEL
+        from georay.model.checkpoint import read_checkpoint
+
+        assert read_checkpoint(DEFAULT_MODEL)[0].to_dict() == ModelConfig.from_dict(cfg.model).to_dict()
 
 
 def test_held_out_seeds_are_refused(tmp_path):
