@@ -80,7 +80,9 @@ def main():
         truth = tile / "truth_eval.tif"
         if not truth.is_file():
             evaluation_reference(tile, truth)
-        dsm, sig = tile / "dsm.tif", tile / "sigma.tif"
+        rec = out / "rec" / Path(args.model).stem / tile.name  # per model: a cached DSM is this model's
+        rec.mkdir(parents=True, exist_ok=True)
+        dsm, sig = rec / "dsm.tif", rec / "sigma.tif"
         if not dsm.is_file():
             reconstruct(ReconstructJob(images=sorted(str(p) for p in tile.glob("view_*.tif")), out_dsm=str(dsm),
                                        out_sigma=str(sig), model=args.model, calibrate_sigma=False),

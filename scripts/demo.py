@@ -100,9 +100,13 @@ def main():
               quiet_logs=True)
     gauge = run(["gauge", "--images", *pair, "--height", "2320", "--out-json", str(out / "pleiades_gauge.json")],
                 quiet_logs=True)
+    peer = None
     if args.pleiades:
+        from georay.evaluation import agreement
+
         run(["reconstruct", "--images", *pair, *model, "--out-dsm", str(out / "pleiades_dsm.tif"),
              "--out-sigma", str(out / "pleiades_sigma.tif")])
+        peer, _ = agreement(out / "pleiades_dsm.tif", PAIR / "s2p_dsm.tif")
 
     print("\nheadline (synthetic L1, held-out seed)")
     headline("k = 0", s0)
@@ -111,6 +115,11 @@ def main():
     print(f"  Pleiades pair: convergence {p['convergence_deg']:.1f} deg, disparity rate "
           f"{p['disparity_rate_px_per_m']:.3f} px/m; a constant datum error is absorbed by pointing to "
           f"{gauge['constant_residual_max_px']:.0e} px (1 control point fixes it)")
+    if peer:
+        print(f"  Pleiades pair vs S2P's DSM (a peer, not truth), {peer['common_pixels']} common pixels: median |Δ| "
+              f"{peer['median_abs_diff_m']:.2f} m, median Δ {peer['median_diff_m']:+.2f} m (datum), median |Δ − that| "
+              f"{peer['median_abs_diff_after_datum_m']:.2f} m (relief); valid: GeoRay "
+              f"{peer['dsm_valid_pct_of_its_grid']:.1f} % of its grid, S2P {peer['other_valid_pct_of_its_raster']:.1f} %")
     print(f"\noutputs in {out}: dsm.tif, sigma.tif, report_k0.html, report_k1.html, error_k*.tif, "
           "control_points.csv, pleiades_*")
 

@@ -98,3 +98,41 @@ def evaluation_reference(scene_dir, out_path, shrink_m: float = 5.0) -> Path:
     write_geotiff(out_path, z, f"EPSG:{epsg}", transform, tags={**tags, "GEORAY_EVALUATION_REGION":
                                                               "common footprint of the views"}, overviews=False)
     return Path(out_path)
+
+
+def agreement(dsm_path, other_path) -> tuple[dict, dict]:
+    """How two DSMs agree, on the first one's grid (the other warped onto it by GDAL).
+
+    Returns:
+        (figures: common pixels, median |Δ|, median Δ (a datum difference), median and p90 of
+        |Δ − median Δ| (the relief difference), each one's coverage; arrays ``ours``, ``other``
+        (warped) and ``diff`` (Δ − median Δ, NaN where either is empty)).
+    """
+    import rasterio
+
+    from georay.reference import read_raster, warp_raster
+
+    grid = read_raster(dsm_path, "DSM").grid
+    other, _ = warp_raster(other_path, grid)
+    with rasterio.open(dsm_path) as ds:
+        ours = ds.read(1, masked=True).astype(np.float64).filled(np.nan)
+    with rasterio.open(other_path) as ds:
+        own = ds.read(1, masked=True).astype(np.float64).filled(np.nan)
+    both = np.isfinite(ours) & np.isfinite(other)
+    if not both.any():
+        from georay.errors import BadInput
+
+        raise BadInput(f"{dsm_path} and {other_path} have no valid pixel in common: do they cover the same area?")
+    d = (ours - other)[both]
+    med = float(np.median(d))
+    stats = {
+        "common_pixels": int(both.sum()),
+        "median_abs_diff_m": float(np.median(np.abs(d))),
+        "median_diff_m": med,
+        "median_abs_diff_after_datum_m": float(np.median(np.abs(d - med))),
+        "p90_abs_diff_after_datum_m": float(np.percentile(np.abs(d - med), 90)),
+        "dsm_valid_pct_of_its_grid": float(100 * np.isfinite(ours).mean()),
+        "other_valid_pct_of_its_raster": float(100 * np.isfinite(own).mean()),
+        "dsm_valid_pct_where_other_valid": float(100 * both.sum() / max(np.isfinite(other).sum(), 1)),
+    }
+    return stats, {"ours": ours, "other": other, "diff": np.where(both, ours - other - med, np.nan)}

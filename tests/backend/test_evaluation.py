@@ -58,3 +58,37 @@ def test_control_points_avoid_nodata(tmp_path):
         ds.write(z[None])
     points, _ = pick_control_points(path, 10, seed=3)
     assert len(points) == 10 and all(np.isfinite(p["height_m"]) for p in points)
+
+
+def test_agreement_of_two_dsms_on_different_grids(tmp_path):
+    import pytest
+
+    from georay.errors import BadInput
+    from georay.evaluation import agreement
+
+    x, y = np.meshgrid(np.arange(120.0), np.arange(100.0))
+    z = 50 + 0.1 * x + 3 * np.sin(y / 9)
+    ours = z + 2.0  # a 2 m datum difference ...
+    ours[:, :30] = np.nan  # ... and a quarter of our grid empty
+    ours[40:44, 60:64] += 10.0  # one blunder
+    kw = dict(driver="GTiff", count=1, dtype="float32", crs="EPSG:32631", nodata=np.nan)
+    with rasterio.open(tmp_path / "ours.tif", "w", width=120, height=100,
+                       transform=from_origin(500000, 4000100, 1, 1), **kw) as ds:
+        ds.write(ours.astype(np.float32)[None])
+    other = z[::2, ::2].copy()  # the peer at 2 m cells, its own quarter empty
+    other[:13] = np.nan
+    with rasterio.open(tmp_path / "other.tif", "w", width=60, height=50,
+                       transform=from_origin(500000, 4000100, 2, 2), **kw) as ds:
+        ds.write(other.astype(np.float32)[None])
+    stats, arrays = agreement(tmp_path / "ours.tif", tmp_path / "other.tif")
+    assert stats["median_diff_m"] == pytest.approx(2.0, abs=0.05)
+    assert stats["median_abs_diff_after_datum_m"] < 0.2  # same relief, up to resampling (the blunder is no median)
+    assert stats["dsm_valid_pct_of_its_grid"] == pytest.approx(75.0)
+    assert stats["other_valid_pct_of_its_raster"] == pytest.approx(74.0)
+    assert 6000 < stats["common_pixels"] <= 90 * 74  # our 90 valid columns x the peer's 74 valid rows
+    assert arrays["diff"].shape == (100, 120)
+    with rasterio.open(tmp_path / "empty.tif", "w", width=60, height=50,
+                       transform=from_origin(500000, 4000100, 2, 2), **kw) as ds:
+        ds.write(np.full((1, 50, 60), np.nan, np.float32))
+    with pytest.raises(BadInput, match="no valid pixel in common"):
+        agreement(tmp_path / "ours.tif", tmp_path / "empty.tif")
