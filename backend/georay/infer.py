@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = ROOT / "resources" / "models" / "georay_default.safetensors"
 MAX_VIEWS = 6
 BLOCK = 256
+EDGE_M = 2.0  # a height step between neighbouring output pixels above this is an edge, not a slope
 
 
 @dataclass
@@ -257,10 +258,8 @@ def run_window(task: WindowTask) -> WindowResult:
     rows = (r0 + stride * (np.arange(oh)[:, None] + offs[None, :])).reshape(-1)
     CC, RR = np.meshgrid(cols, rows)
 
-    def up(a):
-        return np.repeat(np.repeat(a, sub, 0), sub, 1)
-
-    H, S, W = up(height), up(sigma), up(wgt)
+    H, S = upsample_heights(height, sigma, sub)
+    W = np.repeat(np.repeat(wgt, sub, 0), sub, 1)
     ok = np.isfinite(H) & np.isfinite(S)
     lon, lat = task.ref_rpc.localize(CC[ok], RR[ok], H[ok])
     x, y = lonlat_to_utm(lon, lat, task.grid.epsg)
@@ -276,6 +275,39 @@ def run_window(task: WindowTask) -> WindowResult:
     wv = np.where(got, wcell, 0.0).astype(np.float64)
     return WindowResult(task.index, task.cells, np.where(got, dsm * wv, 0.0), np.where(got, sig * wv, 0.0), wv,
                         time.monotonic() - t0)
+
+
+def upsample_heights(height: np.ndarray, sigma: np.ndarray, sub: int, edge_m: float = EDGE_M):
+    """Heights and σ at ``sub`` × ``sub`` sub-rays per network output pixel.
+
+    Bilinear between the output pixels' centres where the four around a sub-ray lie within
+    ``edge_m`` of each other (smooth ground: no 1-m terraces in the DSM), the pixel's own value
+    across a larger step (a roof edge stays a step, with no made-up heights half-way down the
+    wall). Shifting every height by δ shifts the result by δ.
+    """
+    oh, ow = height.shape
+    offs = (np.arange(sub) + 0.5) / sub - 0.5
+
+    def axis(n):
+        u = np.clip((np.arange(n)[:, None] + offs[None, :]).reshape(-1), 0.0, n - 1.0)
+        i0 = np.clip(np.floor(u).astype(int), 0, max(n - 2, 0))
+        return i0, np.minimum(i0 + 1, n - 1), u - i0
+
+    r0, r1, tr = axis(oh)
+    c0, c1, tc = axis(ow)
+    corners = [height[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)]
+    weights = [np.outer(a, b) for a in (1 - tr, tr) for b in (1 - tc, tc)]
+    with np.errstate(invalid="ignore"):
+        span = np.max(corners, axis=0) - np.min(corners, axis=0)
+    smooth = np.isfinite(span) & (span < edge_m)
+    nearest = [np.repeat(np.repeat(a, sub, 0), sub, 1) for a in (height, sigma)]
+    out = []
+    for a, near in zip((height, sigma), nearest):
+        vals = [a[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)]
+        with np.errstate(invalid="ignore"):
+            bil = sum(w * v for w, v in zip(weights, vals))
+        out.append(np.where(smooth, bil, near))
+    return out[0], out[1]
 
 
 def _gsd(rpc: RPCModel, centre, h: float, epsg: int) -> float:

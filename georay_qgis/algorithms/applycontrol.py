@@ -140,7 +140,9 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
         "vertical datum as the DSM). One or two points fix a constant offset; three or more "
         "well-spread points fix an affine height field a + b·x + c·y. Collinear or coincident "
         "points cannot fix a plane and are refused; points off the DSM or on nodata are reported "
-        "and left out.\n\nControl points: by default the 'GeoRay control points' layer that the "
+        "and left out. The fit is robust by default (advanced parameter Fit): a point far from what "
+        "the others say — on a DSM spike, or with a mistyped height — gets zero weight and is marked "
+        "rejected (needs 3+ points for a constant, 5+ for a plane).\n\nControl points: by default the 'GeoRay control points' layer that the "
         "GeoRay control-point tool fills. The residual of each point (and its leave-one-out "
         "error) goes to the log and to the residual table."
     )

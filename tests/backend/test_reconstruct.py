@@ -159,3 +159,24 @@ def test_a_sweep_viewed_through_a_crop_of_the_full_resolution_image():
     assert crop.height_at(0.5, 0.5) == hm[24 // 8, 40 // 8]
     twice = crop.view(16, 8)  # a crop of that window, same scale
     assert np.array_equal(twice.height_at(cols, rows), crop.height_at(16 + cols, 8 + rows))
+
+
+def test_sub_rays_interpolate_slopes_and_keep_edges_sharp():
+    from georay.infer import upsample_heights
+
+    j = np.arange(12.0)
+    ramp = np.tile(100.0 + 0.8 * j, (10, 1))  # 0.8 m per output pixel: a slope
+    sigma = np.full_like(ramp, 0.5)
+    h, s = upsample_heights(ramp, sigma, 4)
+    assert h.shape == (40, 48) and np.allclose(s, 0.5)
+    u = np.clip((np.arange(12)[:, None] + (np.arange(4) + 0.5) / 4 - 0.5).reshape(-1), 0, 11)
+    assert np.allclose(h[0], 100.0 + 0.8 * u)  # a linear surface is reproduced: no terraces
+    roof = np.where(j >= 6, 112.0, 100.0)[None, :].repeat(10, 0)  # a 12 m wall
+    h, _ = upsample_heights(roof, sigma, 4)
+    assert set(np.unique(h)) == {100.0, 112.0}  # nothing made up half-way down the wall
+    shifted, _ = upsample_heights(ramp + 6.5, sigma, 4)
+    assert np.allclose(shifted - upsample_heights(ramp, sigma, 4)[0], 6.5)
+    holes = ramp.copy()
+    holes[3, 3] = np.nan
+    h, _ = upsample_heights(holes, sigma, 4)
+    assert np.isnan(h[12:16, 12:16]).all() and np.isfinite(h[:, 24:]).all()  # a hole stays a hole
