@@ -53,7 +53,15 @@ def main():
     ap.add_argument("--methods", nargs="+", default=list(METHODS), help="subset of the method rows")
     ap.add_argument("--out", default=str(ROOT / "runs" / "eval"))
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--render-only", action="store_true", help="only rewrite OUT/results.md from OUT/results.json")
     args = ap.parse_args()
+    if args.render_only:
+        saved = json.loads((Path(args.out) / "results.json").read_text())
+        args.seeds, args.size, args.model = saved["seeds"], saved["size"], saved["model"]
+        md = render_markdown(saved["summary"], args, saved["rows"])
+        (Path(args.out) / "results.md").write_text(md)
+        print(md)
+        return
 
     from georay.control import control_dsm
     from georay.evaluation import evaluation_reference, pick_control_points, write_points_csv
@@ -125,6 +133,7 @@ def main():
 COLUMNS = [("abs_mae_m", "Abs. MAE (m)"), ("aln_mae_m", "Aln. MAE (m)"), ("reg", "Reg."),
            ("pag_c_2.5_pct", "PAG^c 2.5 (%)"), ("pag_c_7.5_pct", "PAG^c 7.5 (%)"), ("coverage_pct", "Cov. (%)"),
            ("rf_pct", "RF (%)"), ("edge_mae_m", "Edge MAE (m)"), ("cov68_pct", "IC68 (%)"), ("cov95_pct", "IC95 (%)"),
+           ("cov68_relief_pct", "IC68 relief (%)"), ("cov95_relief_pct", "IC95 relief (%)"),
            ("nll", "NLL"), ("ause_m", "AUSE (m)")]
 
 
