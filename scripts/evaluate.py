@@ -137,9 +137,42 @@ COLUMNS = [("abs_mae_m", "Abs. MAE (m)"), ("aln_mae_m", "Aln. MAE (m)"), ("reg",
            ("nll", "NLL"), ("ause_m", "AUSE (m)")]
 
 
+COMPACT = [("abs_mae_m", "Abs. MAE m"), ("aln_mae_m", "Aln. MAE m"), ("pag_c_2.5_pct", "PAG^c 2.5 %"),
+           ("coverage_pct", "Cov. %"), ("rf_pct", "RF %"), ("edge_mae_m", "Edge MAE m"),
+           ("cov68_pct", "IC68/95 abs %"), ("cov68_relief_pct", "IC68/95 relief %"), ("ause_m", "AUSE m")]
+
+
+def render_compact(summary: dict) -> str:
+    """One table, a row per tier, method and k: the headline figures (bootstrap CIs on the MAEs)."""
+    lines = ["| tier | method | k | n | " + " | ".join(n for _, n in COMPACT) + " |", "|---" * (4 + len(COMPACT)) + "|"]
+    for key, s in summary.items():
+        tier, k = key.split("/k=")
+        for method, m in s["methods"].items():
+            means = m["means"]
+
+            def val(col):
+                return means.get(col, {}).get("mean")
+
+            cells = []
+            for col, _ in COMPACT:
+                v = val(col)
+                if col in ("cov68_pct", "cov68_relief_pct"):
+                    hi = val(col.replace("68", "95"))
+                    cells.append("–" if v is None or hi is None else f"{v:.0f} / {hi:.0f}")
+                elif v is None:
+                    cells.append("–")
+                elif col in ("abs_mae_m", "aln_mae_m") and means[col].get("ci95", [None])[0] is not None:
+                    lo, hi = means[col]["ci95"]
+                    cells.append(f"{v:.2f} [{lo:.2f}, {hi:.2f}]")
+                else:
+                    cells.append(f"{v:.2f}" if col.endswith("_m") else f"{v:.1f}")
+            lines.append(f"| {tier} | {method} | {k} | {m['n_tiles']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def render_markdown(summary: dict, args, rows) -> str:
     lines = [f"Held-out SatGauge-synth, seeds {args.seeds}, {args.size} px tiles, 3 views; model `{Path(args.model).name}`.",
-             "Tile means (95 % bootstrap interval over tiles).", ""]
+             "Tile means (95 % bootstrap interval over tiles).", "", "### Headline", "", render_compact(summary)]
     for key, s in summary.items():
         lines += [f"### {key}", "", "| method | n | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
