@@ -149,10 +149,7 @@ def render_compact(summary: dict) -> str:
         tier, k = key.split("/k=")
         for method, m in s["methods"].items():
             means = m["means"]
-
-            def val(col):
-                return means.get(col, {}).get("mean")
-
+            val = {col: means.get(col, {}).get("mean") for col in means}.get
             cells = []
             for col, _ in COMPACT:
                 v = val(col)
