@@ -64,6 +64,7 @@ def main():
         return
 
     from georay.control import control_dsm
+    from georay.errors import BadInput
     from georay.evaluation import evaluation_reference, pick_control_points, write_points_csv
     from georay.infer import ReconstructJob, reconstruct
     from georay.progress import Reporter
@@ -107,7 +108,12 @@ def main():
                         points, crs = pick_control_points(truth, k, seed * 31 + k)
                         gcps = write_points_csv(points, rec / f"gcps_k{k}.csv")
                         scored = rec / f"dsm_k{k}.tif"
-                        control_dsm(dsm, gcps, "height_m", scored, mode="auto", gcps_crs=crs)
+                        try:
+                            control_dsm(dsm, gcps, "height_m", scored, mode="auto", gcps_crs=crs)
+                        except BadInput as exc:  # e.g. the one control point fell on a hole of the DSM
+                            rows.append({"tier": tier, "seed": seed, "method": name, "k": k, "error": str(exc)})
+                            print(f"{tier} {seed} {name} k={k}: control failed: {exc}", flush=True)
+                            continue
                     result, _, _ = score_files(scored, truth, sigma_path=sig, k=k)
                     row = {"tier": tier, "seed": seed, "method": name, "k": k, **headline(result.metrics)}
                     rows.append(row)
