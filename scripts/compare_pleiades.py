@@ -32,14 +32,16 @@ def render(arrays: dict, stats: dict, png) -> None:
     lo, hi = np.nanpercentile(np.concatenate([arrays["ours"].ravel(), arrays["other"].ravel()]), [2, 98])
     ls = LightSource(azdeg=315, altdeg=45)
     fig, axes = plt.subplots(1, 3, figsize=(18, 6.4), constrained_layout=True)
-    for ax, key, title in ((axes[0], "ours", "GeoRay (embedded default)"), (axes[1], "other", "S2P")):
+    titles = {"ours": f"GeoRay (embedded default): {stats['dsm_valid_pct_of_its_grid']:.1f} % of its grid valid",
+              "other": f"S2P: {stats['other_valid_pct_of_its_raster']:.1f} % of its raster valid (on GeoRay's grid)"}
+    for ax, key in ((axes[0], "ours"), (axes[1], "other")):
         z = arrays[key]
         filled = np.where(np.isfinite(z), z, lo)
         shade = ls.hillshade(filled, vert_exag=1.0, dx=0.5, dy=0.5)
         rgb = plt.cm.terrain((np.clip(filled, lo, hi) - lo) / (hi - lo))[..., :3] * (0.45 + 0.55 * shade[..., None])
         rgb[~np.isfinite(z)] = 1.0
         ax.imshow(rgb)
-        ax.set_title(f"{title}: {np.isfinite(z).mean() * 100:.1f} % of the grid valid")
+        ax.set_title(titles[key])
         ax.axis("off")
     im = axes[2].imshow(arrays["diff"], cmap="RdBu_r", vmin=-5, vmax=5)
     axes[2].set_title(f"GeoRay − S2P − median ({stats['median_diff_m']:+.2f} m); "
