@@ -190,7 +190,7 @@ def render_markdown(summary: dict, args, rows) -> str:
         lines.append("")
     failed = [r for r in rows if "error" in r]
     if failed:
-        lines.append(f"{len(failed)} reconstructions failed: " + "; ".join(
+        lines.append(f"{len(failed)} tile rows failed (reconstruction, or control at that k): " + "; ".join(
             f"{r['tier']}_{r['seed']} {r['method']}: {r['error'][:80]}" for r in failed))
     return "\n".join(lines) + "\n"
 
