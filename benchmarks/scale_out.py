@@ -57,6 +57,8 @@ def main():
     ap.add_argument("--estimator", default="network", choices=("network", "sweep"),
                     help="network: the embedded default (default); sweep: the classical baseline")
     ap.add_argument("--model", default=None)
+    ap.add_argument("--modes", nargs="+", default=["in-process", "1", "2"],
+                    help="runs per area: in-process and/or LocalClusters of N workers")
     ap.add_argument("--workdir", default=str(ROOT / "runs" / "bench_scale"))
     args = ap.parse_args()
 
@@ -78,12 +80,13 @@ def main():
         spec = dict(images=[str(scene / "view_0.tif"), str(scene / "view_1.tif")],
                     out_dsm=str(scene / "dsm.tif"), out_sigma=str(scene / "sigma.tif"), estimator=args.estimator,
                     model=args.model, sweep_steps=24, device="cpu")
-        res = run_child(spec)
-        rows.append({"area": f, "side_px": side, "workers": "in-process", "wall_s": res["wall_s"],
-                     "peak_rss_mb": [res["peak_rss_mb"]], "windows": res["windows"],
-                     "s_per_window": res["window_seconds_median"]})
-        print(json.dumps(rows[-1]), flush=True)
-        for n in (1, 2):
+        if "in-process" in args.modes:
+            res = run_child(spec)
+            rows.append({"area": f, "side_px": side, "workers": "in-process", "wall_s": res["wall_s"],
+                         "peak_rss_mb": [res["peak_rss_mb"]], "windows": res["windows"],
+                         "s_per_window": res["window_seconds_median"]})
+            print(json.dumps(rows[-1]), flush=True)
+        for n in [int(m) for m in args.modes if m != "in-process"]:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
             try:
                 res = run_child(dict(spec, scheduler=cluster.scheduler_address))
@@ -101,7 +104,7 @@ def main():
         peaks = ", ".join(f"{p:.0f}" for p in r["peak_rss_mb"])
         print(f"| {r['area']}x | {r['side_px']}² | {r['workers']} | {r['wall_s']:.1f} | {peaks} | {r['windows']} | "
               f"{r['s_per_window']:.2f} |")
-    one = [r for r in rows if r["workers"] == 1]
+    one = [r for r in rows if r["workers"] == 1] or [r for r in rows if r["workers"] != "in-process"]
     if one:
         from georay.infer import ReconstructJob, _tiles
 
