@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-HELD_OUT = 9000
 LEVELS = (0.683, 0.95)
 
 
@@ -55,38 +54,27 @@ def main():
     ap.add_argument("--write", help="write the calibrated model here (default: only print the fit)")
     ap.add_argument("--samples", type=int, default=4000, help="pixels sampled per tile")
     args = ap.parse_args()
-    a_, _, b_ = args.seeds.partition("-")
-    seeds = list(range(int(a_), int(b_ or a_) + 1))
-    if max(seeds) >= HELD_OUT:
-        sys.exit(f"calibration uses seeds below {HELD_OUT} only (held-out seeds are for evaluation); got {args.seeds}")
 
     import rasterio
 
-    from georay.evaluation import evaluation_reference
-    from georay.infer import ReconstructJob, reconstruct
+    from georay.errors import BadInput
+    from georay.evaluation import reconstruct_once, seed_range, synthetic_tile
     from georay.model.checkpoint import save_model
-    from georay.progress import Reporter
     from georay.reference import read_raster, warp_raster
 
+    try:
+        seeds = seed_range(args.seeds, held_out=False)
+    except BadInput as exc:
+        sys.exit(str(exc))
     out = Path(args.out)
     errors, sigmas = [], []
     rng = np.random.default_rng(0)
     for seed in seeds:
-        from georay.synth import make_scene
-
         tile = out / f"{args.tier}_{seed}"
-        if not (tile / "scene.json").is_file():
-            make_scene(args.tier, seed, args.size, 3, tile)
-        truth = tile / "truth_eval.tif"
-        if not truth.is_file():
-            evaluation_reference(tile, truth)
-        rec = out / "rec" / Path(args.model).stem / tile.name  # per model: a cached DSM is this model's
-        rec.mkdir(parents=True, exist_ok=True)
-        dsm, sig = rec / "dsm.tif", rec / "sigma.tif"
-        if not dsm.is_file():
-            reconstruct(ReconstructJob(images=sorted(str(p) for p in tile.glob("view_*.tif")), out_dsm=str(dsm),
-                                       out_sigma=str(sig), model=args.model, calibrate_sigma=False),
-                        Reporter("quiet"))
+        truth = synthetic_tile(tile, args.tier, seed, args.size)
+        # one cache per model: a cached DSM is this model's, with its raw σ
+        dsm, sig, _ = reconstruct_once(tile, out / "rec" / Path(args.model).stem / tile.name, model=args.model,
+                                       calibrate_sigma=False)
         grid = read_raster(dsm, "DSM").grid
         ref, _ = warp_raster(truth, grid)
         with rasterio.open(dsm) as d, rasterio.open(sig) as s:

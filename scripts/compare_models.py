@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-HELD_OUT = 9000
 KEYS = ("abs_mae_m", "aln_mae_m", "pag_c_2.5_pct", "rf_pct")
 
 
@@ -31,34 +30,25 @@ def main():
     ap.add_argument("--size", type=int, default=384)
     ap.add_argument("--out", help="JSON with the tile means per model")
     args = ap.parse_args()
-    a, _, b = args.seeds.partition("-")
-    seeds = list(range(int(a), int(b or a) + 1))
-    if max(seeds) >= HELD_OUT:
-        sys.exit(f"validation uses seeds below {HELD_OUT} only (held-out seeds are never used to choose)")
 
-    from georay.evaluation import evaluation_reference
-    from georay.infer import ReconstructJob, reconstruct
-    from georay.progress import Reporter
+    from georay.errors import BadInput
+    from georay.evaluation import reconstruct_once, seed_range, synthetic_tile
     from georay.score import headline, score_files
-    from georay.synth import make_scene
 
+    try:
+        seeds = seed_range(args.seeds, held_out=False)
+    except BadInput as exc:
+        sys.exit(str(exc))
     results = {}
     for model in args.models:
         rows = []
         for seed in seeds:
             tile = Path(args.tiles) / f"{args.tier}_{seed}"
-            if not (tile / "scene.json").is_file():
-                make_scene(args.tier, seed, args.size, 3, tile)
-            truth = tile / "truth_eval.tif"
-            if not truth.is_file():
-                evaluation_reference(tile, truth)
-            rec = Path(args.tiles) / "rec" / Path(model).stem / tile.name  # one cache per model
-            rec.mkdir(parents=True, exist_ok=True)
-            if not (rec / "dsm.tif").is_file():
-                reconstruct(ReconstructJob(images=sorted(str(p) for p in tile.glob("view_*.tif")),
-                                           out_dsm=str(rec / "dsm.tif"), out_sigma=str(rec / "sigma.tif"),
-                                           model=model, calibrate_sigma=False), Reporter("quiet"))
-            result, _, _ = score_files(rec / "dsm.tif", truth, sigma_path=rec / "sigma.tif", k=0)
+            truth = synthetic_tile(tile, args.tier, seed, args.size)
+            # one cache per model (shared with scripts/calibrate_sigma.py), raw σ
+            dsm, sig, _ = reconstruct_once(tile, Path(args.tiles) / "rec" / Path(model).stem / tile.name,
+                                           model=model, calibrate_sigma=False)
+            result, _, _ = score_files(dsm, truth, sigma_path=sig, k=0)
             rows.append(headline(result.metrics))
         results[model] = {k: float(np.mean([r[k] for r in rows if r.get(k) is not None])) for k in KEYS}
         print(model, json.dumps({k: round(v, 3) for k, v in results[model].items()}), flush=True)

@@ -33,17 +33,6 @@ METHODS = {
     "plane sweep (classical)": ("sweep", None, None),
 }
 BUDGETS = (0, 1, 10)
-HELD_OUT = 9000
-
-
-def parse_seeds(text: str) -> list[int]:
-    a, _, b = text.partition("-")
-    seeds = list(range(int(a), int(b or a) + 1))
-    if min(seeds) < HELD_OUT:
-        sys.exit(f"evaluation uses held-out seeds only (>= {HELD_OUT}); got {text}")
-    return seeds
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default=str(ROOT / "resources" / "models" / "georay_default.safetensors"))
@@ -65,42 +54,33 @@ def main():
 
     from georay.control import control_dsm
     from georay.errors import BadInput
-    from georay.evaluation import evaluation_reference, pick_control_points, write_points_csv
-    from georay.infer import ReconstructJob, reconstruct
-    from georay.progress import Reporter
+    from georay.evaluation import pick_control_points, reconstruct_once, seed_range, synthetic_tile, write_points_csv
     from georay.score import headline, score_files, summarize_tiles
-    from georay.synth import make_scene
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    seeds = parse_seeds(args.seeds)
+    try:
+        seeds = seed_range(args.seeds, held_out=True)
+    except BadInput as exc:
+        sys.exit(str(exc))
     rows = []
-    quiet = Reporter("quiet")
     t0 = time.monotonic()
     for tier in args.tiers:
         for seed in seeds:
             tile = out / "tiles" / f"{tier}_{seed}"
-            if not (tile / "scene.json").is_file():
-                make_scene(tier, seed, args.size, 3, tile)
-            truth = tile / "truth_eval.tif"  # the truth inside the area every view sees
-            if not truth.is_file():
-                evaluation_reference(tile, truth)
-            views = sorted(str(p) for p in tile.glob("view_*.tif"))
+            truth = synthetic_tile(tile, tier, seed, args.size)
             for name in args.methods:
                 estimator, fusion, datum = METHODS[name]
                 slug = name.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "")
                 rec = out / "rec" / f"{tier}_{seed}" / slug
-                rec.mkdir(parents=True, exist_ok=True)
-                dsm, sig = rec / "dsm.tif", rec / "sigma.tif"
-                if not dsm.is_file():
-                    job = ReconstructJob(images=views, out_dsm=str(dsm), out_sigma=str(sig), model=args.model,
-                                         device=args.device, fusion=fusion, datum=datum, estimator=estimator)
-                    try:
-                        info = reconstruct(job, quiet)
-                    except Exception as exc:  # a failed tile is a result: record it, go on
-                        rows.append({"tier": tier, "seed": seed, "method": name, "k": 0, "error": str(exc)})
-                        print(f"{tier} {seed} {name}: FAILED {exc}", flush=True)
-                        continue
+                try:
+                    dsm, sig, info = reconstruct_once(tile, rec, model=args.model, device=args.device, fusion=fusion,
+                                                      datum=datum, estimator=estimator)
+                except Exception as exc:  # a failed tile is a result: record it, go on
+                    rows.append({"tier": tier, "seed": seed, "method": name, "k": 0, "error": str(exc)})
+                    print(f"{tier} {seed} {name}: FAILED {exc}", flush=True)
+                    continue
+                if info is not None:
                     (rec / "reconstruct.json").write_text(json.dumps(info, indent=1))
                 for k in BUDGETS:
                     scored = dsm

@@ -14,6 +14,57 @@ from pathlib import Path
 import numpy as np
 
 
+def seed_range(text: str, held_out: bool) -> list[int]:
+    """Seeds of ``A-B`` (or ``A``): all held out (≥ 9000) for evaluation, all below for training-side use.
+
+    Raises:
+        BadInput: a seed on the wrong side of ``georay.synth.tiers.HELD_OUT_SEED``.
+    """
+    from georay.errors import BadInput
+    from georay.synth.tiers import HELD_OUT_SEED
+
+    a, _, b = text.partition("-")
+    seeds = list(range(int(a), int(b or a) + 1))
+    if held_out and min(seeds) < HELD_OUT_SEED:
+        raise BadInput(f"evaluation uses held-out seeds only (>= {HELD_OUT_SEED}); got {text}")
+    if not held_out and max(seeds) >= HELD_OUT_SEED:
+        raise BadInput(f"seeds >= {HELD_OUT_SEED} are held out for evaluation and never used to fit or choose; "
+                       f"got {text}")
+    return seeds
+
+
+def synthetic_tile(tile, tier: str, seed: int, size: int) -> Path:
+    """A synthetic three-view tile at ``tile`` (made once) and its evaluation truth; returns the truth's path."""
+    from georay.synth import make_scene
+
+    tile = Path(tile)
+    if not (tile / "scene.json").is_file():
+        make_scene(tier, seed, size, 3, tile)
+    truth = tile / "truth_eval.tif"  # the truth inside the area every view sees
+    if not truth.is_file():
+        evaluation_reference(tile, truth)
+    return truth
+
+
+def reconstruct_once(tile, rec, **job) -> tuple[Path, Path, dict | None]:
+    """DSM and σ of a tile's views in folder ``rec``, reconstructed only if not there yet.
+
+    ``job``: further :class:`georay.infer.ReconstructJob` fields (model, fusion, …). Returns
+    (dsm, sigma, the reconstruct outputs or None when cached).
+    """
+    from georay.infer import ReconstructJob, reconstruct
+    from georay.progress import Reporter
+
+    rec = Path(rec)
+    rec.mkdir(parents=True, exist_ok=True)
+    dsm, sig = rec / "dsm.tif", rec / "sigma.tif"
+    if dsm.is_file():
+        return dsm, sig, None
+    views = sorted(str(p) for p in Path(tile).glob("view_*.tif"))
+    info = reconstruct(ReconstructJob(images=views, out_dsm=str(dsm), out_sigma=str(sig), **job), Reporter("quiet"))
+    return dsm, sig, info
+
+
 def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]:
     """k control points (id, x, y, height_m) from a truth DSM; returns them and the DSM's CRS."""
     import rasterio

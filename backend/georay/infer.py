@@ -110,6 +110,7 @@ class SweepEstimator:
     stride = 1
     name = "plane-sweep"
     device = "cpu"
+    sigma_scale, sigma_floor_m = 1.0, 0.0  # no σ calibration
 
     def __init__(self, steps: int = 64, patch: int = 7):
         self.steps = steps
@@ -295,18 +296,17 @@ def upsample_heights(height: np.ndarray, sigma: np.ndarray, sub: int, edge_m: fl
 
     r0, r1, tr = axis(oh)
     c0, c1, tc = axis(ow)
-    corners = [height[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)]
     weights = [np.outer(a, b) for a in (1 - tr, tr) for b in (1 - tc, tc)]
-    with np.errstate(invalid="ignore"):
-        span = np.max(corners, axis=0) - np.min(corners, axis=0)
-    smooth = np.isfinite(span) & (span < edge_m)
-    nearest = [np.repeat(np.repeat(a, sub, 0), sub, 1) for a in (height, sigma)]
+    smooth = None
     out = []
-    for a, near in zip((height, sigma), nearest):
-        vals = [a[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)]
+    for a in (height, sigma):
+        corners = [a[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)]
         with np.errstate(invalid="ignore"):
-            bil = sum(w * v for w, v in zip(weights, vals))
-        out.append(np.where(smooth, bil, near))
+            if smooth is None:  # from the heights; σ follows the same choice
+                span = np.max(corners, axis=0) - np.min(corners, axis=0)
+                smooth = np.isfinite(span) & (span < edge_m)
+            bilinear = sum(w * v for w, v in zip(weights, corners))
+        out.append(np.where(smooth, bilinear, np.repeat(np.repeat(a, sub, 0), sub, 1)))
     return out[0], out[1]
 
 
@@ -484,7 +484,7 @@ def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter, sw
     Each sample window's ties are matched at its own sweep heights; the scene's sweep (run on
     images decimated by ``factor``) serves where it is as fine as a sample's own sweep would be.
     """
-    from georay.matching import COARSE_PX, Ties, fit_pointing, match_ties, sweep_bracket
+    from georay.matching import Ties, fit_pointing, match_ties, sweep_bracket, sweep_factors
 
     samples = _pointing_windows(window)
     ties = [[] for _ in srcs]
@@ -494,8 +494,7 @@ def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter, sw
         wins = [source_window(ref.rpc, s.rpc, sw, bracket, margin_px=8) for s in srcs]
         imgs = [s.read(*x) for s, x in zip(srcs, wins)]
         crops = [s.rpc.crop(x[0], x[1]) for s, x in zip(srcs, wins)]
-        local_factor = max(1, round(max(ref_img.shape) / COARSE_PX) // 2)  # what sweep_bracket(within=) uses
-        if sweep is not None and factor * sweep.factor <= local_factor:
+        if sweep is not None and factor * sweep.factor <= sweep_factors(max(ref_img.shape))[1]:
             local = sweep.view(sw[0], sw[1], factor)
         else:
             try:
@@ -636,9 +635,8 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     tags = {
         "GEORAY_MODEL": estimator.name, "GEORAY_VIEWS": ",".join(Path(p).name for p in job.images),
         "GEORAY_REFERENCE_VIEW": Path(ref.path).name, "VERTICAL_DATUM": job.vertical_datum,
-        "GEORAY_CONTROL_K": "0",
-        "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": getattr(estimator, "sigma_scale", 1.0),
-                                                "datum_m": getattr(estimator, "sigma_floor_m", 0.0)}), "GEORAY_BRACKET_M": f"{sweep.lo_m:.3f},{sweep.hi_m:.3f}",
+        "GEORAY_CONTROL_K": "0", "GEORAY_BRACKET_M": f"{sweep.lo_m:.3f},{sweep.hi_m:.3f}",
+        "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": estimator.sigma_scale, "datum_m": estimator.sigma_floor_m}),
         "GEORAY_POINTING": json.dumps(pointing), "GEORAY_JOB": json.dumps(asdict(job)), "UNITS": "metre",
         **job.extra_tags,
     }

@@ -187,6 +187,13 @@ def _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, parallax_step_px, 
 COARSE_PX = 128  # stage-1 sweep image size across, px
 
 
+def sweep_factors(size_px: int, coarse_px: int = COARSE_PX) -> tuple[int, int]:
+    """Decimation factors of the two sweep stages for an image ``size_px`` across (the second
+    is also the one pass of a sweep ``within`` a known bracket)."""
+    first = max(1, int(round(size_px / coarse_px)))
+    return first, max(1, first // 2)
+
+
 def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray], srcs: list[RPCModel],
                   coarse_px: int = COARSE_PX, margin_m: float | None = None, patch: int = 7,
                   within: tuple[float, float] | None = None) -> SweepResult:
@@ -199,13 +206,11 @@ def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray]
     Equivariance: every hypothesis is anchored to the RPC height offset, so shifting every RPC's
     height offset by δ shifts the bracket by exactly δ.
     """
-    size = max(ref_img.shape)
-    factor1 = max(1, int(round(size / coarse_px)))
     lo, hi = ref.h_off - ref.h_scale, ref.h_off + ref.h_scale
-    factors = (factor1, max(1, factor1 // 2))
+    factors = sweep_factors(max(ref_img.shape), coarse_px)
     if within is not None:  # a known bracket: one finer pass inside it (local height maps)
         lo, hi = within
-        factors = (max(1, factor1 // 2),)
+        factors = factors[1:]
     result = None
     for factor in factors:
         heights, best, confident, step = _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, 0.5, patch)

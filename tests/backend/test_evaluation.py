@@ -92,3 +92,17 @@ def test_agreement_of_two_dsms_on_different_grids(tmp_path):
         ds.write(np.full((1, 50, 60), np.nan, np.float32))
     with pytest.raises(BadInput, match="no valid pixel in common"):
         agreement(tmp_path / "ours.tif", tmp_path / "empty.tif")
+
+
+def test_seed_ranges_keep_to_their_side_of_the_held_out_line():
+    import pytest
+
+    from georay.errors import BadInput
+    from georay.evaluation import seed_range
+
+    assert seed_range("9000-9002", held_out=True) == [9000, 9001, 9002]
+    assert seed_range("8000", held_out=False) == [8000]
+    with pytest.raises(BadInput, match="held-out seeds only"):
+        seed_range("8999-9001", held_out=True)
+    with pytest.raises(BadInput, match="never used to fit or choose"):
+        seed_range("8990-9000", held_out=False)

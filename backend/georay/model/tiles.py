@@ -29,8 +29,8 @@ from georay.errors import BadInput
 from georay.model.network import make_batch
 from georay.model.rays import Bracket, Window, compute_ray_geometry, source_window_for
 from georay.rpc import RPCModel
+from georay.synth.tiers import HELD_OUT_SEED
 
-HELD_OUT_SEED = 9000
 NODATA = -9999.0
 
 
