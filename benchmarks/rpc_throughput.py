@@ -20,7 +20,7 @@ import numpy as np
 import rasterio
 from rasterio.transform import RPCTransformer, TransformDirection
 
-from georay.rpc import load_rpc
+from georay.camera.rpc_readers import load_rpc
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_IMAGE = ROOT.parent / "shared" / "data" / "pleiades-reunion-pair" / "img_01.tif"

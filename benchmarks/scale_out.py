@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import json, resource, sys, time
-from georay.infer import ReconstructJob, reconstruct
+from georay.reconstruct.pipeline import ReconstructJob, reconstruct
 from georay.progress import Reporter
 spec = json.loads(sys.argv[1])
 t0 = time.monotonic()
@@ -106,7 +106,7 @@ def main():
               f"{r['s_per_window']:.2f} |")
     one = [r for r in rows if r["workers"] == 1] or [r for r in rows if r["workers"] != "in-process"]
     if one:
-        from georay.infer import ReconstructJob, _tiles
+        from georay.reconstruct.pipeline import ReconstructJob, _tiles
 
         job = ReconstructJob(images=[], out_dsm="", out_sigma="")
         starts, _ = _tiles(20000, job.window_px, job.overlap_px, 2)

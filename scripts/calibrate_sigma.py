@@ -58,9 +58,9 @@ def main():
     import rasterio
 
     from georay.errors import BadInput
-    from georay.evaluation import reconstruct_once, seed_range, synthetic_tile
+    from georay.evaluation.protocol import reconstruct_once, seed_range, synthetic_tile
+    from georay.evaluation.reference import read_raster, warp_raster
     from georay.model.checkpoint import save_model
-    from georay.reference import read_raster, warp_raster
 
     try:
         seeds = seed_range(args.seeds, held_out=False)

@@ -32,8 +32,8 @@ def main():
     args = ap.parse_args()
 
     from georay.errors import BadInput
-    from georay.evaluation import reconstruct_once, seed_range, synthetic_tile
-    from georay.score import headline, score_files
+    from georay.evaluation.protocol import reconstruct_once, seed_range, synthetic_tile
+    from georay.evaluation.score import headline, score_files
 
     try:
         seeds = seed_range(args.seeds, held_out=False)

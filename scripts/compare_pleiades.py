@@ -68,7 +68,7 @@ def main():
                str(PAIR / "img_02.tif"), "--out-dsm", str(dsm), "--out-sigma", str(out / "pleiades_sigma.tif"),
                "--progress", "quiet"] + (["--model", args.model] if args.model else [])
         subprocess.run(cmd, check=True)
-    from georay.evaluation import agreement
+    from georay.evaluation.protocol import agreement
 
     stats, arrays = agreement(dsm, PAIR / "s2p_dsm.tif")
     render(arrays, stats, out / "pleiades_vs_s2p.png")

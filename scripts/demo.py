@@ -76,7 +76,7 @@ def main():
           f"{rec['seconds']:.1f} s on {rec['device']}")
 
     print("== 3. score against the scene's truth (k = 0 control points)")
-    from georay.evaluation import evaluation_reference
+    from georay.evaluation.protocol import evaluation_reference
 
     truth = evaluation_reference(scene, out / "truth_eval.tif")  # the truth where every view sees
     s0 = run(["score", "--dsm", str(out / "dsm.tif"), "--sigma", str(out / "sigma.tif"),
@@ -84,7 +84,7 @@ def main():
               "--out-html", str(out / "report_k0.html"), "--out-error", str(out / "error_k0.tif")], quiet_logs=True)
 
     print("== 4. one ground control point, then score again (k = 1)")
-    from georay.evaluation import pick_control_points, write_points_csv
+    from georay.evaluation.protocol import pick_control_points, write_points_csv
 
     points, crs = pick_control_points(truth, 1, args.seed)
     gcps = write_points_csv(points, out / "control_points.csv")
@@ -102,7 +102,7 @@ def main():
                 quiet_logs=True)
     peer = None
     if args.pleiades:
-        from georay.evaluation import agreement
+        from georay.evaluation.protocol import agreement
 
         run(["reconstruct", "--images", *pair, *model, "--out-dsm", str(out / "pleiades_dsm.tif"),
              "--out-sigma", str(out / "pleiades_sigma.tif")])

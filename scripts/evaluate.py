@@ -2,8 +2,8 @@
 
 For every tier and held-out seed: make the tile (cached), reconstruct it with each method row
 of the seed's ablation table, correct the datum with k = 0, 1, 10 ground control points taken
-from the tile's truth DSM (well spread, on smooth ground, through ``georay.control``), and score
-against the truth DSM with the project's own scorer (``georay.score``). Tile means are
+from the tile's truth DSM (well spread, on smooth ground, through ``georay.evaluation.control``), and score
+against the truth DSM with the project's own scorer (``georay.evaluation.score``). Tile means are
 unweighted, with tile-bootstrap 95 % intervals and paired comparisons (``summarize_tiles``).
 
     .venv/bin/python scripts/evaluate.py --model resources/models/georay_default.safetensors \\
@@ -52,10 +52,16 @@ def main():
         print(md)
         return
 
-    from georay.control import control_dsm
     from georay.errors import BadInput
-    from georay.evaluation import pick_control_points, reconstruct_once, seed_range, synthetic_tile, write_points_csv
-    from georay.score import headline, score_files, summarize_tiles
+    from georay.evaluation.control import control_dsm
+    from georay.evaluation.protocol import (
+        pick_control_points,
+        reconstruct_once,
+        seed_range,
+        synthetic_tile,
+        write_points_csv,
+    )
+    from georay.evaluation.score import headline, score_files, summarize_tiles
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

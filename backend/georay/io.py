@@ -87,11 +87,10 @@ def write_geotiff(
         crs, transform: rasterio CRS and affine transform of the grid.
         nodata: nodata value (``-9999`` by default, DESIGN.md §3).
         tags: dataset metadata tags (e.g. model, views, datum, control budget).
-        overviews: build internal overviews (factors 2, 4, 8, ... while ≥ 256 px).
+        overviews: build internal overviews (:func:`build_overviews`).
         units: band unit string, e.g. ``"metre"``.
     """
     import rasterio
-    from rasterio.enums import Resampling
 
     data = np.asarray(array)
     if data.ndim == 2:
@@ -111,12 +110,23 @@ def write_geotiff(
                 if units:
                     dst.set_band_unit(i + 1, units)
             if overviews:
-                factors = []
-                f = 2
-                while min(width, height) // f >= 128:
-                    factors.append(f)
-                    f *= 2
-                if factors:
-                    dst.build_overviews(factors, Resampling.average)
-                    dst.update_tags(ns="rio_overview", resampling="average")
+                build_overviews(dst)
     return Path(path)
+
+
+def build_overviews(dataset) -> None:
+    """Internal overviews (factors 2, 4, 8, ... while the overview is ≥ 128 px), averaged.
+
+    Args:
+        dataset: a rasterio dataset open for writing ("w" or "r+").
+    """
+    from rasterio.enums import Resampling
+
+    factors = []
+    f = 2
+    while min(dataset.width, dataset.height) // f >= 128:
+        factors.append(f)
+        f *= 2
+    if factors:
+        dataset.build_overviews(factors, Resampling.average)
+        dataset.update_tags(ns="rio_overview", resampling="average")

@@ -27,7 +27,7 @@ except ImportError:  # pragma: no cover - older or trimmed builds
 REFERENCE_DATUMS = [("", "as recorded in the reference (datum tag or compound CRS; else ellipsoid)"),
                     ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
 DSM_DATUMS = [("", "as recorded in the DSM (datum tag; else ellipsoid)"), ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
-# The backend's headline numbers (georay.score.headline), also given as algorithm outputs.
+# The backend's headline numbers (georay.evaluation.score.headline), also given as algorithm outputs.
 HEADLINE = {
     "abs_mae_m": "Abs. MAE (m)", "aln_mae_m": "Aln. MAE (m)", "reg": "Alignment accepted (Reg.)",
     "pag_c_2.5_pct": "PAG^c 2.5 m (%)", "pag_c_7.5_pct": "PAG^c 7.5 m (%)", "coverage_pct": "Coverage (%)",

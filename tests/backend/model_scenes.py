@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from georay.rpc import RPCModel
-from georay.rpc_io import load_rpc
+from georay.camera.rpc import RPCModel
+from georay.camera.rpc_readers import load_rpc
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "pleiades-reunion-pair"
 GROUND_H_M = 2300.0

@@ -1,4 +1,4 @@
-"""Ground control (georay.control, `georay control`) on hand-built DSMs and point files."""
+"""Ground control (georay.evaluation.control, `georay control`) on hand-built DSMs and point files."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import rasterio
 
-from georay.control import choose_mode, control_dsm, gpkg_point, read_points
+from georay.camera.geodesy import utm_to_lonlat
 from georay.errors import BadInput
-from georay.geo import utm_to_lonlat
+from georay.evaluation.control import choose_mode, control_dsm, gpkg_point, read_points
 
 from .test_score import EPSG, SIZE, X0, Y0, _run_cli, grid_coords, surface, write_raster
 
@@ -250,7 +250,7 @@ def test_gcp_file_without_the_height_field_is_refused_and_writes_nothing(scene):
 
 
 def test_gcp_heights_in_egm96_are_converted_to_the_dsm_datum(scene):
-    from georay.geo import geoid_undulation
+    from georay.camera.geodesy import geoid_undulation
 
     tmp, truth, x, y = scene
     dsm = write_raster(tmp / "dsm.tif", truth + 5.0, tags={"VERTICAL_DATUM": "ellipsoid"})

@@ -4,8 +4,8 @@ import numpy as np
 import rasterio
 from rasterio.transform import from_origin
 
-from georay.control import read_points
-from georay.evaluation import pick_control_points, write_points_csv
+from georay.evaluation.control import read_points
+from georay.evaluation.protocol import pick_control_points, write_points_csv
 
 
 def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
@@ -35,7 +35,7 @@ def test_control_points_are_spread_and_on_smooth_ground(tmp_path):
 
 
 def test_evaluation_reference_keeps_the_area_every_view_sees(tmp_path):
-    from georay.evaluation import evaluation_reference
+    from georay.evaluation.protocol import evaluation_reference
     from georay.synth import make_scene
 
     make_scene("L1", 5, 64, 3, tmp_path / "s")
@@ -64,7 +64,7 @@ def test_agreement_of_two_dsms_on_different_grids(tmp_path):
     import pytest
 
     from georay.errors import BadInput
-    from georay.evaluation import agreement
+    from georay.evaluation.protocol import agreement
 
     x, y = np.meshgrid(np.arange(120.0), np.arange(100.0))
     z = 50 + 0.1 * x + 3 * np.sin(y / 9)
@@ -98,7 +98,7 @@ def test_seed_ranges_keep_to_their_side_of_the_held_out_line():
     import pytest
 
     from georay.errors import BadInput
-    from georay.evaluation import seed_range
+    from georay.evaluation.protocol import seed_range
 
     assert seed_range("9000-9002", held_out=True) == [9000, 9001, 9002]
     assert seed_range("8000", held_out=False) == [8000]

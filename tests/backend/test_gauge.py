@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
+from georay.camera.gauge import fit_bias_update, gauge_report
+from georay.camera.rpc_readers import load_rpc
 from georay.cli import main
-from georay.gauge import fit_bias_update, gauge_report
-from georay.rpc import load_rpc
 
 from .conftest import PAIR
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from georay import geo
+from georay.camera import geodesy as geo
 from georay.errors import BadInput, GridMissingError
 
 

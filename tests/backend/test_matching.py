@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 import rasterio
 
+from georay.camera.rpc import ImageBias
+from georay.camera.rpc_readers import load_rpc
 from georay.errors import BadInput
-from georay.matching import relative_pointing, sweep_bracket
-from georay.rasterize import Grid, grid_for_bounds, rasterize_reference_heights, splat_points
-from georay.rpc import ImageBias, load_rpc
+from georay.reconstruct.matching import relative_pointing, sweep_bracket
+from georay.reconstruct.rasterize import Grid, grid_for_bounds, rasterize_reference_heights, splat_points
 
 from .conftest import PAIR
 
@@ -76,7 +77,7 @@ def test_splat_keeps_the_highest_point_per_cell():
 def test_rasterize_a_flat_surface_fills_the_grid(pair):
     ref = pair[1][0]
     h = np.full((64, 64), 2300.0)
-    from georay.geo import lonlat_to_utm
+    from georay.camera.geodesy import lonlat_to_utm
 
     lon, lat = ref.localize(np.array([200.0, 264.0]), np.array([300.0, 364.0]), np.full(2, 2300.0))
     x, y = lonlat_to_utm(lon, lat, 32740)
@@ -92,7 +93,7 @@ def test_bad_resolution():
 
 
 def test_interpolated_warp_matches_tracing_every_pixel(pair):
-    from georay.matching import warp_coordinates
+    from georay.reconstruct.matching import warp_coordinates
 
     (ref_img, _), (ref, src) = pair
     h, w = 203, 317  # not multiples of the knot spacing

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from georay.camera.rpc import ImageBias, disparity_rate
 from georay.errors import BadInput
 from georay.model import Bracket, GeoRayModel, ModelConfig, compute_ray_geometry, load_model, save_model
 from georay.model.backbones import LoRALinear, TinyViT
 from georay.model.checkpoint import resolve_device
 from georay.model.rays import source_window_for
-from georay.rpc import ImageBias, disparity_rate
 
 from .model_scenes import cameras, render
 
@@ -42,7 +42,7 @@ def scene():
 
 def crops(scene, order=(1, 2)):
     from georay.model.rays import Window
-    from georay.model.tiles import crop
+    from georay.training.tiles import crop
 
     ref = crop(scene["images"][0], Window.of(REF_WIN))
     src = [crop(scene["images"][i], scene["src_windows"][i - 1]) for i in order]
@@ -268,7 +268,7 @@ def test_checkpoint_rebuilds_its_own_model(model, scene, tmp_path):
 
 
 def test_sigma_calibration_of_a_model_file_is_applied_to_its_own_modes_only(model, scene, tmp_path):
-    from georay.infer import NetworkEstimator
+    from georay.reconstruct.pipeline import NetworkEstimator
 
     cal = {"scale": 1.7, "datum_m": 0.8}
     path = save_model(model, tmp_path / "cal.safetensors", {"sigma_calibration": cal})

@@ -86,7 +86,7 @@ def test_aoi_outside_the_footprint_is_refused(tmp_path, capsys):
 
 
 def test_views_that_do_not_overlap_are_refused(tmp_path, capsys):
-    from georay.rpc import load_rpc
+    from georay.camera.rpc_readers import load_rpc
 
     far = load_rpc(PAIR / "img_02.tif")
     import dataclasses
@@ -116,8 +116,8 @@ def test_image_without_rpc_is_refused(tmp_path, capsys):
 
 
 def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
-    from georay.infer import window_bracket
-    from georay.matching import SweepResult
+    from georay.reconstruct.matching import SweepResult
+    from georay.reconstruct.pipeline import window_bracket
 
     hm = np.full((64, 64), np.nan)
     hm[:32] = 100.0
@@ -136,7 +136,7 @@ def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
 
 @pytest.mark.parametrize("length", [700, 760, 1460, 257, 256, 100, 4001])
 def test_windows_share_the_length_evenly_and_overlap_enough(length):
-    from georay.infer import _tiles
+    from georay.reconstruct.pipeline import _tiles
 
     starts, tile = _tiles(length, 256, 48, 2)
     assert tile == min(256, length - length % 2)  # one window size whatever the length: flat memory
@@ -149,7 +149,7 @@ def test_windows_share_the_length_evenly_and_overlap_enough(length):
 
 
 def test_a_sweep_viewed_through_a_crop_of_the_full_resolution_image():
-    from georay.matching import SweepResult
+    from georay.reconstruct.matching import SweepResult
 
     hm = np.arange(64 * 64, dtype=float).reshape(64, 64)
     sweep = SweepResult(0.0, 1.0, 0.5, 1.0, 1.0, hm, 2)  # swept on an image decimated 4x: 8 full px per cell
@@ -162,7 +162,7 @@ def test_a_sweep_viewed_through_a_crop_of_the_full_resolution_image():
 
 
 def test_sub_rays_interpolate_slopes_and_keep_edges_sharp():
-    from georay.infer import upsample_heights
+    from georay.reconstruct.pipeline import upsample_heights
 
     j = np.arange(12.0)
     ramp = np.tile(100.0 + 0.8 * j, (10, 1))  # 0.8 m per output pixel: a slope

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import rasterio
 
+from georay.camera.rpc_readers import load_rpc
 from georay.cli import main
-from georay.rpc_io import load_rpc
 from georay.synth import make_scene
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rasterio.transform import RPCTransformer, TransformDirection, from_origin
 
+from georay.camera.rpc import ImageBias, RPCModel, disparity_rate
+from georay.camera.rpc_readers import FORMATS_UNDERSTOOD, load_rpc, parse_key_value_text, write_rpb
 from georay.errors import BadInput, InvalidRPCError, NoRPCError, UnsupportedRPCFormat
-from georay.rpc import ImageBias, RPCModel, disparity_rate, load_rpc
-from georay.rpc_io import FORMATS_UNDERSTOOD, parse_key_value_text, write_rpb
 
 from .conftest import PAIR, RPC_FILES
 
@@ -105,7 +105,7 @@ def test_incidence_angles_and_footprint_are_consistent():
     # the line of sight rises by 1 m while moving tan(zenith) metres horizontally
     lon0, lat0 = model.localize(512.0, 512.0, 2300.0)
     lon1, lat1 = model.localize(512.0, 512.0, 2400.0)
-    from georay.geo import lonlat_to_utm, utm_epsg
+    from georay.camera.geodesy import lonlat_to_utm, utm_epsg
 
     epsg = utm_epsg(lon0, lat0)
     x0, y0 = lonlat_to_utm(lon0, lat0, epsg)

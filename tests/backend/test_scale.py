@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import rasterio
 
-from georay.infer import BLOCK, ReconstructJob, reconstruct
 from georay.progress import Reporter
+from georay.reconstruct.pipeline import BLOCK, ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 

@@ -1,4 +1,4 @@
-"""SatGauge scoring (georay.score, georay.reference, georay.report, `georay score`) on hand-built cases.
+"""SatGauge scoring (georay.evaluation.score, georay.evaluation.reference, georay.evaluation.report, `georay score`) on hand-built cases.
 
 Every raster is made in the test: a smooth hilly surface with box buildings on a 1 m UTM grid
 (EPSG:32740, Réunion, where the EGM96 undulation is about 2.6 m).
@@ -18,7 +18,7 @@ from rasterio.crs import CRS
 from rasterio.transform import from_origin
 
 from georay.errors import BadInput
-from georay.score import (
+from georay.evaluation.score import (
     align,
     ause,
     discontinuity_mask,
@@ -233,7 +233,7 @@ def test_raster_reference_in_another_crs_is_warped_onto_the_dsm_grid(tmp_path):
 
 
 def test_egm96_reference_against_ellipsoidal_dsm_scores_like_one_datum(tmp_path, truth):
-    from georay.geo import geoid_undulation, utm_to_lonlat
+    from georay.camera.geodesy import geoid_undulation, utm_to_lonlat
 
     cols, rows = grid_coords()
     lon, lat = utm_to_lonlat(X0 + cols + 0.5, Y0 - rows - 0.5, EPSG)

@@ -10,11 +10,11 @@ import pytest
 import rasterio
 from rasterio.transform import RPCTransformer
 
+from georay.camera.geodesy import lonlat_to_utm, utm_to_lonlat
+from georay.camera.rpc import ImageBias, RPCModel, disparity_rate
+from georay.camera.rpc_readers import load_rpc
 from georay.cli import main
 from georay.errors import BadInput
-from georay.geo import lonlat_to_utm, utm_to_lonlat
-from georay.rpc import ImageBias, RPCModel, disparity_rate
-from georay.rpc_io import load_rpc
 from georay.synth import load_scene, make_scene, scene_cameras, scene_unbiased_rpcs
 from georay.synth.render import Grid, RayField, bilinear
 from georay.synth.rpcfit import apply_bias, fit_rpc

@@ -12,8 +12,8 @@ import torch
 
 from georay.errors import BadInput
 from georay.model import load_model
-from georay.model.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
-from georay.train import SEED_LOSS_WEIGHTS, TrainConfig, compute_losses, lr_factor, train
+from georay.training.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
+from georay.training.train import SEED_LOSS_WEIGHTS, TrainConfig, compute_losses, lr_factor, train
 
 from .model_scenes import make_tile
 
@@ -62,10 +62,10 @@ def test_shipped_configs_build_their_models(name, tmp_path):
     size = save_model(model, tmp_path / "m.safetensors").stat().st_size
     assert size <= 50e6  # the embedded default must stay ≤ 50 MB
     if name.startswith("embedded_default"):  # the shipped model is what these recipes build
-        from georay.infer import DEFAULT_MODEL
+        from georay.embedded import default_model_path
         from georay.model.checkpoint import read_checkpoint
 
-        assert read_checkpoint(DEFAULT_MODEL)[0].to_dict() == ModelConfig.from_dict(cfg.model).to_dict()
+        assert read_checkpoint(default_model_path())[0].to_dict() == ModelConfig.from_dict(cfg.model).to_dict()
 
 
 def test_held_out_seeds_are_refused(tmp_path):
@@ -226,7 +226,7 @@ def test_overfit_model_needs_the_right_rpcs(tiles, tmp_path):
                        monitor_every=150, checkpoint_every=150, batch_size=2))
     model, _ = load_model(res["model"])
     sampler = TileSampler([load_tile(p) for p in find_tiles([tiles])], SamplerConfig(ref_crop_px=32, src_crop_px=48, shift_p=0.0), 12, 2, seed=99)
-    from georay.rpc import ImageBias
+    from georay.camera.rpc import ImageBias
 
     errs = {f"{c}/{f}": [] for c in ("right", "permuted", "swapped", "offset") for f in ("learned", "mv-only")}
     for _ in range(8):

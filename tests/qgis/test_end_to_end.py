@@ -41,8 +41,8 @@ def reconstruct_ready():
 
 @pytest.fixture(scope="session")
 def model_ready(reconstruct_ready):
-    """Reconstruct with the embedded default needs its weights in resources/models/ (it ships)."""
-    assert (ROOT / "resources" / "models" / "georay_default.safetensors").is_file(), "the embedded model is missing"
+    """Reconstruct with the embedded default needs its weights in backend/georay/embedded/ (it ships)."""
+    assert (ROOT / "backend" / "georay" / "embedded" / "georay_default.safetensors").is_file(), "the embedded model is missing"
 
 
 def valid(path):

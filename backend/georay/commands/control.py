@@ -3,7 +3,7 @@
 Reads control points (GeoPackage, GeoJSON or CSV, any CRS), fits the correction on span{1} or
 span{1, x, y} (seed Eq. gcp), writes the corrected DSM (same grid, dtype, nodata, CRS; the
 correction in its metadata) and, with ``--report``, a JSON with the residual and leave-one-out
-error of every point. Definitions: :mod:`georay.control`.
+error of every point. Definitions: :mod:`georay.evaluation.control`.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ def add_arguments(parser) -> None:
 
 def run(args, reporter) -> dict:
     """Fit and apply the correction; returns the outputs for the result event."""
-    from georay.control import control_dsm
     from georay.errors import BadInput
-    from georay.report import write_json
+    from georay.evaluation.control import control_dsm
+    from georay.evaluation.report import write_json
 
     for option, value in (("--out", args.out), ("--report", args.report)):
         if value and not Path(value).resolve().parent.is_dir():

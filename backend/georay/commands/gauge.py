@@ -20,10 +20,10 @@ def add_arguments(p):
 def run(args, reporter):
     import rasterio
 
+    from georay.camera.gauge import gauge_report
+    from georay.camera.rpc_readers import load_rpc
     from georay.errors import BadInput
-    from georay.gauge import gauge_report
     from georay.io import atomic_output
-    from georay.rpc import load_rpc
 
     if args.grid < 3:
         raise BadInput(f"--grid {args.grid}: need at least 3 points per side to fit a linear bias")

@@ -21,10 +21,10 @@ def add_arguments(p):
 def run(args, reporter):
     import rasterio
 
+    from georay.camera.geometry import footprints_geojson, view_geometry
+    from georay.camera.rpc_readers import load_rpc
     from georay.errors import BadInput
-    from georay.geometry import footprints_geojson, view_geometry
     from georay.io import atomic_output
-    from georay.rpc import load_rpc
 
     if not 0 <= args.reference_view < len(args.images):
         raise BadInput(f"--reference-view {args.reference_view} is not an index of the {len(args.images)} images")

@@ -35,7 +35,7 @@ def add_arguments(p):
 
 
 def run(args, reporter):
-    from georay.infer import ReconstructJob, reconstruct
+    from georay.reconstruct.pipeline import ReconstructJob, reconstruct
 
     job = ReconstructJob(
         images=list(args.images), out_dsm=args.out_dsm, out_sigma=args.out_sigma,

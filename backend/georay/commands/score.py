@@ -4,7 +4,7 @@ One DSM (``--dsm``, ``--reference``) or many tiles (``--tiles list.csv`` or a fo
 JSON with every number and the inputs and datums used (``--out-json``), optionally a
 self-contained HTML report (``--out-html``) and the error raster DSM − reference
 (``--out-error``; with ``--tiles`` a folder receiving ``<method>_<tile>_error.tif``).
-Definitions: :mod:`georay.score`.
+Definitions: :mod:`georay.evaluation.score`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ HELP = "score a DSM (and its σ) against a reference DSM or lidar point cloud (S
 
 def add_arguments(parser) -> None:
     """Declare the command's options."""
-    from georay.score import DEFAULT_MAX_SHIFT_M
+    from georay.evaluation.score import DEFAULT_MAX_SHIFT_M
 
     parser.add_argument("--dsm", help="DSM GeoTIFF to score (heights in metres)")
     parser.add_argument("--sigma", help="σ raster (1-sigma height uncertainty, metres) on the DSM's grid")
@@ -75,8 +75,8 @@ def run(args, reporter) -> dict:
 
 
 def _run_single(args, reporter) -> dict:
-    from georay import report
-    from georay.score import headline, score_files
+    from georay.evaluation import report
+    from georay.evaluation.score import headline, score_files
 
     reporter.progress(0.0, "reading")
     result, inputs, grid = score_files(
@@ -101,8 +101,8 @@ def _run_single(args, reporter) -> dict:
 
 
 def _run_tiles(args, reporter) -> dict:
-    from georay import report
-    from georay.score import headline, read_tiles, score_files, summarize_tiles
+    from georay.evaluation import report
+    from georay.evaluation.score import headline, read_tiles, score_files, summarize_tiles
 
     tiles = read_tiles(args.tiles)
     rows, details, errors = [], [], []

@@ -1,4 +1,4 @@
-"""``georay train``: train the GeoRay network on synthetic tiles (see :mod:`georay.train`)."""
+"""``georay train``: train the GeoRay network on synthetic tiles (see :mod:`georay.training.train`)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args, reporter) -> dict:
-    from georay.train import TrainConfig, train
+    from georay.training.train import TrainConfig, train
 
     cfg = TrainConfig.from_file(args.config)
     if args.out:

@@ -4,7 +4,7 @@ Inference on one reference window (what ``georay reconstruct`` calls)::
 
     from georay.model import load_model, resolve_device
 
-    model, info = load_model("resources/models/georay_default.safetensors", resolve_device("auto"))
+    model, info = load_model(default_model_path(), resolve_device("auto"))  # georay.embedded
     out = model.infer(ref_crop, [src_crop_1, ...], ref_rpc, [src_rpc_1, ...],
                       ref_window, [src_window_1, ...], (lo_m, hi_m), fusion=None, datum=None)
     # out["height_m"], out["sigma_m"], out["valid"], out["cols"], out["rows"]: [H // s, W // s]
@@ -18,7 +18,7 @@ Inference on one reference window (what ``georay reconstruct`` calls)::
   (:func:`source_window_for` gives one of a chosen size); rays outside a source window are masked.
 
 Training uses ``GeoRayModel.forward(batch)`` on batches of :func:`make_batch` (keys
-:data:`BATCH_KEYS`) and :mod:`georay.train`. Importing this package imports torch; the CLI
+:data:`BATCH_KEYS`) and :mod:`georay.training.train`. Importing this package imports torch; the CLI
 imports it late.
 """
 

@@ -464,7 +464,7 @@ class GeoRayModel(nn.Module):
             ref_image: [H, W] crop of the reference image at ``ref_window`` (digital numbers).
             src_images: S crops [Hs_i, Ws_i] of the source images at ``src_windows`` (crops of
                 different sizes are zero-padded to a common size; rays into the padding are masked).
-            ref_rpc, src_rpcs: cameras of the full images (:class:`georay.rpc.RPCModel`), any
+            ref_rpc, src_rpcs: cameras of the full images (:class:`georay.camera.rpc.RPCModel`), any
                 pointing correction already applied.
             ref_window, src_windows: (col0, row0, width, height) px in each full image.
             bracket: :class:`georay.model.rays.Bracket` or (lo_m, hi_m), metres, RPC frame,

@@ -9,7 +9,7 @@ Seed equations (DESIGN.md §4.1):
 Everything here is float64 numpy; the network only ever sees quantities that are invariant to
 a shift of the vertical origin: normalised sampling positions, hypotheses *relative to the
 bracket centre*, ρ, viewing angles and GSDs. Shifting every RPC's height offset and the bracket
-by δ (:meth:`georay.rpc.RPCModel.shifted_height`) leaves every array of :class:`RayGeometry`
+by δ (:meth:`georay.camera.rpc.RPCModel.shifted_height`) leaves every array of :class:`RayGeometry`
 unchanged except ``h_centre_m``, which moves by exactly δ.
 
 Windows are in full-image GDAL pixel coordinates: a window ``(col0, row0, width, height)`` covers
@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from georay.camera.rpc import WGS84_A, WGS84_E2, RPCModel, disparity_rate
 from georay.errors import BadInput
-from georay.rpc import WGS84_A, WGS84_E2, RPCModel, disparity_rate
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from georay.geo import lonlat_to_utm
+from georay.camera.geodesy import lonlat_to_utm
 from georay.synth._smooth import wide_gaussian
 from georay.synth.sensor import PushbroomCamera
 

@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from georay.camera.geodesy import lonlat_to_utm, utm_epsg, utm_to_lonlat
+from georay.camera.rpc import ImageBias, RPCModel, disparity_rate
 from georay.errors import BadInput
-from georay.geo import lonlat_to_utm, utm_epsg, utm_to_lonlat
 from georay.io import NODATA, atomic_output, write_geotiff
-from georay.rpc import ImageBias, RPCModel, disparity_rate
 from georay.synth._threads import single_threaded_blas
 from georay.synth.render import (
     Grid,

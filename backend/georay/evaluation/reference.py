@@ -1,6 +1,6 @@
 """Rasters and references on a DSM's grid: reading, warping, lidar gridding, vertical datums.
 
-Everything :mod:`georay.score` and :mod:`georay.control` compare lives on one grid, the DSM's.
+Everything :mod:`georay.evaluation.score` and :mod:`georay.evaluation.control` compare lives on one grid, the DSM's.
 This module turns files into float64 arrays on that grid, NaN where there is no height:
 
 - a raster (DSM, σ) is read as it is, nodata → NaN;
@@ -8,7 +8,7 @@ This module turns files into float64 arrays on that grid, NaN where there is no 
   (bilinear; ``average`` when the reference is more than 1.5× finer than the DSM);
 - a LAS/LAZ point cloud is gridded onto the DSM grid, keeping the highest return per cell
   (a surface model), noise classes 7 and 18 left out;
-- heights are converted between the vertical datums of :mod:`georay.geo` (``ellipsoid``,
+- heights are converted between the vertical datums of :mod:`georay.camera.geodesy` (``ellipsoid``,
   ``egm96``) at each pixel centre.
 
 The vertical datum of a file comes, in order, from the caller's option, a ``VERTICAL_DATUM`` tag,
@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from georay.camera.geodesy import VERTICAL_DATUMS, convert_heights, transform_xy
 from georay.errors import BadInput
-from georay.geo import VERTICAL_DATUMS, convert_heights, transform_xy
 
 POINT_CLOUD_SUFFIXES = (".las", ".laz")
 LIDAR_NOISE_CLASSES = (7, 18)
@@ -196,7 +196,7 @@ def resolve_datum(option, tags: dict | None, crs, what: str) -> tuple[str, str]:
         what: name of the file or option for messages.
 
     Returns:
-        (datum, source) with datum in :data:`georay.geo.VERTICAL_DATUMS` and source one of
+        (datum, source) with datum in :data:`georay.camera.geodesy.VERTICAL_DATUMS` and source one of
         ``"option"``, ``"tag"``, ``"crs"``, ``"default"``.
     """
     if option is not None:

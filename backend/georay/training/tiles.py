@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from georay.camera.rpc import RPCModel
 from georay.errors import BadInput
 from georay.model.network import make_batch
 from georay.model.rays import Bracket, Window, compute_ray_geometry, source_window_for
-from georay.rpc import RPCModel
 from georay.synth.tiers import HELD_OUT_SEED
 
 NODATA = -9999.0
@@ -100,7 +100,7 @@ def load_tile(path: Path) -> Tile:
 def _load_tile(path: Path) -> Tile:
     import rasterio
 
-    from georay.rpc_io import load_rpc
+    from georay.camera.rpc_readers import load_rpc
 
     views = sorted(path.glob("view_*.tif"), key=lambda p: int(p.stem.split("_")[1]))
     images, rpcs = [], []

@@ -1,4 +1,4 @@
-"""Self-contained HTML reports of :mod:`georay.score` results, with matplotlib figures inline.
+"""Self-contained HTML reports of :mod:`georay.evaluation.score` results, with matplotlib figures inline.
 
 One file, no external resources: figures are base64 PNG ``<img>`` tags, styles are inline. A
 single-DSM report shows the error map, the error histogram, the sparsification curve, the
@@ -219,7 +219,7 @@ def single_report(metrics: dict, inputs: dict, error: np.ndarray, error_reg: np.
     """The HTML page for one DSM.
 
     Args:
-        metrics: :attr:`georay.score.ScoreResult.metrics`.
+        metrics: :attr:`georay.evaluation.score.ScoreResult.metrics`.
         inputs: files, CRSs and vertical datums used (shown verbatim).
         error, error_reg: [H, W] absolute and registered error rasters (metres, NaN outside Ω_eval).
     """

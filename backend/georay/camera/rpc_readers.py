@@ -1,4 +1,4 @@
-"""Readers of RPC metadata: every format returns an :class:`georay.rpc.RPCModel`.
+"""Readers of RPC metadata: every format returns an :class:`georay.camera.rpc.RPCModel`.
 
 GDAL reads what it knows (GeoTIFF RPC tags, ``.RPB`` and ``_RPC.TXT`` sidecars); GeoRay parses
 the vendor XML files (Pleiades/SPOT DIMAP, DigitalGlobe/WorldView), IKONOS-style text and the
@@ -18,8 +18,8 @@ from xml.etree import ElementTree
 
 import numpy as np
 
+from georay.camera.rpc import RPCModel
 from georay.errors import BadInput, InvalidRPCError, NoRPCError, UnsupportedRPCFormat
-from georay.rpc import RPCModel
 
 FORMATS_UNDERSTOOD = (
     "GeoTIFF or other GDAL raster with RPC metadata, .RPB, _RPC.TXT, Pleiades/SPOT DIMAP XML, "

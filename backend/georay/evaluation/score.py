@@ -1,7 +1,7 @@
 """SatGauge scoring of a DSM (and its σ) against a reference (DESIGN.md §6).
 
 Pure math: [H, W] arrays on one grid in, plain dicts out. Files are read by
-:mod:`georay.reference`; reports are written by :mod:`georay.report`.
+:mod:`georay.evaluation.reference`; reports are written by :mod:`georay.evaluation.report`.
 
 Notation. ``H`` is the DSM, ``H*`` the reference, both metres in one vertical datum, NaN where
 absent. ``Ω_val = {p : H*(p) finite}`` (reference-valid pixels) and
@@ -706,7 +706,14 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
         BadInput: every unusable file or parameter, before anything is computed.
     """
     from georay.errors import BadInput
-    from georay.reference import DATUM_TAG, check_same_grid, load_reference, parse_datum, read_raster, resolve_datum
+    from georay.evaluation.reference import (
+        DATUM_TAG,
+        check_same_grid,
+        load_reference,
+        parse_datum,
+        read_raster,
+        resolve_datum,
+    )
 
     if max_shift_m < 0 or not math.isfinite(max_shift_m):
         raise BadInput(f"--max-shift-m must be a non-negative number of metres, not {max_shift_m}")

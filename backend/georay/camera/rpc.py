@@ -12,7 +12,7 @@ Conventions (DESIGN.md §3):
 
 Everything here is pure arithmetic on arrays: numpy arrays (any shape, float64) or torch
 tensors (any shape, differentiable, evaluated in float64 on the tensor's device). File readers
-live in :mod:`georay.rpc_io`; :func:`load_rpc` is re-exported from there.
+live in :mod:`georay.camera.rpc_readers`.
 """
 
 from __future__ import annotations
@@ -670,9 +670,3 @@ def disparity_rate(ref: RPCModel, src: RPCModel, col, row, h):
     dq = J[..., :, 0] * dlon[..., None] + J[..., :, 1] * dlat[..., None] + J[..., :, 2]
     return np.linalg.norm(dq, axis=-1), dq
 
-
-def load_rpc(path) -> RPCModel:
-    """Read the RPC of an image or RPC file (see :func:`georay.rpc_io.load_rpc`)."""
-    from georay.rpc_io import load_rpc as _load
-
-    return _load(path)

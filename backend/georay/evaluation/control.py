@@ -155,7 +155,7 @@ def read_points(path, height_field: str, crs=None, layer: str | None = None) -> 
         raise BadInput(f"GCP file {path}: format {suffix or '(none)'} not read; use a GeoPackage, GeoJSON or CSV")
     if not ids:
         raise BadInput(f"GCP file {path} has no point")
-    from georay.reference import parse_crs
+    from georay.evaluation.reference import parse_crs
 
     use = parse_crs(crs, "--gcps-crs") if crs else parse_crs(file_crs, f"CRS of GCP file {path}")
     return ControlPoints(ids, np.asarray(x, float), np.asarray(y, float), np.asarray(h, float), use.to_wkt(), path)
@@ -458,7 +458,7 @@ def sample_dsm(dsm: np.ndarray, grid, x: np.ndarray, y: np.ndarray) -> tuple[np.
     Returns:
         ([N] metres, NaN where unusable; [N] status ``"ok"``, ``"off the DSM"`` or ``"on nodata"``).
     """
-    from georay.score import bilinear
+    from georay.evaluation.score import bilinear
 
     row, col = grid.rowcol(x, y)
     values = bilinear(dsm, row, col)
@@ -505,9 +505,9 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     """
     import rasterio
 
-    from georay.geo import convert_heights, transform_xy
+    from georay.camera.geodesy import convert_heights, transform_xy
+    from georay.evaluation.reference import crs_label, read_raster, resolve_datum
     from georay.io import atomic_output
-    from georay.reference import crs_label, read_raster, resolve_datum
 
     log = log or (lambda message, level="info": None)
     if mode not in MODES:

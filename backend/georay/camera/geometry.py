@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from georay.rpc import RPCModel, disparity_rate
+from georay.camera.rpc import RPCModel, disparity_rate
 
 
 def line_of_sight(zenith_deg, azimuth_deg) -> np.ndarray:
@@ -51,7 +51,7 @@ def view_geometry(models: list[RPCModel], sizes: list[tuple[int, int]], height_m
         lon, lat = model.localize(c, r, height_m)
         # ground sample distance: ground distance between neighbouring pixel centres
         lon1, lat1 = model.localize(np.array([c + 1, c]), np.array([r, r + 1]), np.full(2, height_m))
-        from georay.geo import lonlat_to_utm, utm_epsg
+        from georay.camera.geodesy import lonlat_to_utm, utm_epsg
 
         epsg = utm_epsg(float(lon), float(lat))
         x0, y0 = lonlat_to_utm(lon, lat, epsg)

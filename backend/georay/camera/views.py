@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from georay.camera.rpc import RPCModel
 from georay.errors import BadInput, NoRPCError
-from georay.rpc import RPCModel
 
 
 @dataclass
@@ -37,7 +37,7 @@ class View:
         import rasterio
         from rasterio.errors import RasterioIOError
 
-        from georay.rpc_io import load_rpc
+        from georay.camera.rpc_readers import load_rpc
 
         p = Path(path)
         if not p.is_file():
@@ -146,7 +146,7 @@ def _aoi_from_file(path: str) -> tuple[float, float, float, float]:
     arr = np.array(coords, dtype=float)[:, :2]
     crs = (data.get("crs") or {}).get("properties", {}).get("name", "EPSG:4326") if isinstance(data, dict) else ""
     if "4326" not in crs and "CRS84" not in crs:
-        from georay.geo import transform_xy
+        from georay.camera.geodesy import transform_xy
 
         lon, lat = transform_xy(arr[:, 0], arr[:, 1], crs, "EPSG:4326")
         arr = np.stack([lon, lat], axis=1)

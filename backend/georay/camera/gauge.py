@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from georay.rpc import RPCModel
+from georay.camera.rpc import RPCModel
 
 DELTAS_M = (-50.0, -30.0, -10.0, 10.0, 30.0, 50.0)
 MODES = ("constant", "x", "y")
@@ -26,7 +26,7 @@ MODES = ("constant", "x", "y")
 
 def _ground_grid(model: RPCModel, width: int, height: int, h0: float, n: int):
     """Image grid (col, row) and its ground points, with normalised metric coordinates."""
-    from georay.geo import lonlat_to_utm, utm_epsg
+    from georay.camera.geodesy import lonlat_to_utm, utm_epsg
 
     c, r = (v.reshape(-1) for v in np.meshgrid(np.linspace(0.5, width - 0.5, n), np.linspace(0.5, height - 0.5, n)))
     lon, lat = model.localize(c, r, np.full(c.shape, h0))

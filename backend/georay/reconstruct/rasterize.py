@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from georay.camera.rpc import RPCModel
 from georay.errors import BadInput
-from georay.rpc import RPCModel
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,7 @@ def rasterize_reference_heights(ref: RPCModel, grid: Grid, col0: int, row0: int,
     Returns:
         (dsm, sigma) float32 [grid.height, grid.width], NaN where undefined.
     """
-    from georay.geo import lonlat_to_utm
+    from georay.camera.geodesy import lonlat_to_utm
 
     h, w = height_m.shape
     s = int(supersample)

@@ -4,9 +4,9 @@ Stages (DESIGN.md §2, §4), all from the images and RPCs alone:
 
 1. open the views, check N = 2..6, that they overlap and that the area of interest lies in them;
 2. coarse height sweep over the RPC height range on decimated reads → the height bracket
-   (:func:`georay.matching.sweep_bracket`);
+   (:func:`georay.reconstruct.matching.sweep_bracket`);
 3. relative pointing correction of each source view to the reference, from tie points pooled
-   over sample windows spread across the area (:mod:`georay.matching`): rays become
+   over sample windows spread across the area (:mod:`georay.reconstruct.matching`): rays become
    consistent, while the common pointing error stays the datum gauge that control points fix;
 4. windowed inference: the reference area is cut into overlapping windows, each with its own
    height bracket from the sweep heights inside it (:func:`window_bracket`) and each an
@@ -33,13 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
+from georay.camera.rpc import RPCModel
+from georay.camera.views import View, common_footprint, parse_aoi, reference_window_for
+from georay.embedded import default_model_path
 from georay.errors import BadInput
-from georay.rasterize import Grid, fill_small_gaps, fill_values, grid_for_bounds, splat_points
-from georay.rpc import RPCModel
-from georay.views import View, common_footprint, parse_aoi, reference_window_for
+from georay.reconstruct.rasterize import Grid, fill_small_gaps, fill_values, grid_for_bounds, splat_points
 
-ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_MODEL = ROOT / "resources" / "models" / "georay_default.safetensors"
 MAX_VIEWS = 6
 BLOCK = 256
 EDGE_M = 2.0  # a height step between neighbouring output pixels above this is an edge, not a slope
@@ -80,10 +79,10 @@ class NetworkEstimator:
     def __init__(self, model_path: str | None, device: str = "auto", fusion=None, datum=None, calibrate=True):
         from georay.model.checkpoint import load_model, resolve_device
 
-        path = Path(model_path) if model_path else DEFAULT_MODEL
+        path = Path(model_path) if model_path else default_model_path()
         if not path.is_file():
             raise BadInput(f"model file {path} not found: give --model PATH, or reinstall GeoRay (the embedded "
-                           "default lives in resources/models/)")
+                           "default ships inside the georay package, in georay/embedded/)")
         self.device = resolve_device(device)
         self.model, self.info = load_model(path, self.device)
         self.stride = self.model.stride
@@ -117,7 +116,7 @@ class SweepEstimator:
         self.patch = patch
 
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket):
-        from georay.matching import ncc_volume
+        from georay.reconstruct.matching import ncc_volume
 
         c0, r0, w, h = ref_window
         heights = np.linspace(bracket[0], bracket[1], self.steps)
@@ -232,7 +231,7 @@ class WindowResult:
 
 def run_window(task: WindowTask) -> WindowResult:
     """Read a window's crops, estimate heights, cut its rays and grid them (runs on a worker)."""
-    from georay.geo import lonlat_to_utm
+    from georay.camera.geodesy import lonlat_to_utm
 
     t0 = time.monotonic()
     if task.torch_threads:
@@ -312,7 +311,7 @@ def upsample_heights(height: np.ndarray, sigma: np.ndarray, sub: int, edge_m: fl
 
 def _gsd(rpc: RPCModel, centre, h: float, epsg: int) -> float:
     """Ground sample distance (m/px) of a view at a pixel and height."""
-    from georay.geo import lonlat_to_utm
+    from georay.camera.geodesy import lonlat_to_utm
 
     c, r = centre
     lon, lat = rpc.localize(np.array([c, c + 1, c]), np.array([r, r, r + 1]), np.full(3, h))
@@ -370,7 +369,7 @@ class BlockWriter:
         import shapely
         from rasterio.windows import Window
 
-        from georay.geo import convert_heights, utm_to_lonlat
+        from georay.camera.geodesy import convert_heights, utm_to_lonlat
 
         r0, c0, h, w = self._block_slice(bi, bj)
         acc = self.acc.pop((bi, bj), None)
@@ -484,7 +483,7 @@ def _correct_pointing(ref: View, srcs: list[View], window, bracket, reporter, sw
     Each sample window's ties are matched at its own sweep heights; the scene's sweep (run on
     images decimated by ``factor``) serves where it is as fine as a sample's own sweep would be.
     """
-    from georay.matching import Ties, fit_pointing, match_ties, sweep_bracket, sweep_factors
+    from georay.reconstruct.matching import Ties, fit_pointing, match_ties, sweep_bracket, sweep_factors
 
     samples = _pointing_windows(window)
     ties = [[] for _ in srcs]
@@ -553,9 +552,9 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     import rasterio
     from shapely.geometry import box
 
-    from georay.geo import lonlat_to_utm, utm_epsg
+    from georay.camera.geodesy import lonlat_to_utm, utm_epsg
     from georay.io import atomic_output, geotiff_profile
-    from georay.matching import sweep_bracket
+    from georay.reconstruct.matching import sweep_bracket
 
     t_start = time.monotonic()
     _check_job(job)
@@ -693,7 +692,7 @@ def window_bracket(sweep, factor: int, window, bracket, min_pixels: int = 16) ->
 
 def _cells_of(rpc: RPCModel, window, bracket, grid: Grid):
     """Output cell box (row0, col0, rows, cols) a reference window's rays can reach, or None."""
-    from georay.geo import lonlat_to_utm
+    from georay.camera.geodesy import lonlat_to_utm
 
     c0, r0, w, h = window
     cols = np.array([c0, c0 + w, c0, c0 + w, c0 + w / 2, c0 + w / 2, c0, c0 + w])

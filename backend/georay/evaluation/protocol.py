@@ -49,11 +49,11 @@ def synthetic_tile(tile, tier: str, seed: int, size: int) -> Path:
 def reconstruct_once(tile, rec, **job) -> tuple[Path, Path, dict | None]:
     """DSM and σ of a tile's views in folder ``rec``, reconstructed only if not there yet.
 
-    ``job``: further :class:`georay.infer.ReconstructJob` fields (model, fusion, …). Returns
+    ``job``: further :class:`georay.reconstruct.pipeline.ReconstructJob` fields (model, fusion, …). Returns
     (dsm, sigma, the reconstruct outputs or None when cached).
     """
-    from georay.infer import ReconstructJob, reconstruct
     from georay.progress import Reporter
+    from georay.reconstruct.pipeline import ReconstructJob, reconstruct
 
     rec = Path(rec)
     rec.mkdir(parents=True, exist_ok=True)
@@ -129,9 +129,9 @@ def evaluation_reference(scene_dir, out_path, shrink_m: float = 5.0) -> Path:
     from shapely.geometry import Polygon
     from shapely.ops import transform as shp_transform
 
-    from georay.geo import lonlat_to_utm
+    from georay.camera.geodesy import lonlat_to_utm
+    from georay.camera.views import View, common_footprint
     from georay.io import write_geotiff
-    from georay.views import View, common_footprint
 
     scene_dir = Path(scene_dir)
     scene = json.loads((scene_dir / "scene.json").read_text())
@@ -161,7 +161,7 @@ def agreement(dsm_path, other_path) -> tuple[dict, dict]:
     """
     import rasterio
 
-    from georay.reference import read_raster, warp_raster
+    from georay.evaluation.reference import read_raster, warp_raster
 
     grid = read_raster(dsm_path, "DSM").grid
     other, _ = warp_raster(other_path, grid)

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from georay.camera.rpc import ImageBias, RPCModel, disparity_rate
 from georay.errors import BadInput
-from georay.rpc import ImageBias, RPCModel, disparity_rate
 
 
 def sample(image: np.ndarray, col, row) -> np.ndarray:

@@ -58,7 +58,7 @@ class TrainConfig:
         seed: random seed (model init, sampling).
         device: ``auto`` | ``cpu`` | ``cuda``.
         threads: torch CPU threads (0 = torch's default).
-        sampler: :class:`georay.model.tiles.SamplerConfig` fields (crops, views, δ-shift, bracket).
+        sampler: :class:`georay.training.tiles.SamplerConfig` fields (crops, views, δ-shift, bracket).
         loss_weights: λ of the six losses (default: the seed's).
         model: :class:`georay.model.config.ModelConfig` fields.
         init: optional model file (safetensors, same ``model`` configuration) whose weights start
@@ -100,7 +100,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, raw: dict, where: str = "training configuration") -> TrainConfig:
         from georay.model.config import build_dataclass
-        from georay.model.tiles import SamplerConfig
+        from georay.training.tiles import SamplerConfig
 
         if isinstance(raw, dict):
             raw = {k: v for k, v in raw.items() if not k.startswith("_")}  # "_comment" keys
@@ -173,7 +173,7 @@ def monitor_identities(model, spec, num_hypotheses: int, stride: int, device, de
     """C_trk (m) and C_inv of one sample under a vertical shift δ of every RPC and the bracket."""
     import torch
 
-    from georay.model.tiles import build_sample
+    from georay.training.tiles import build_sample
 
     was = model.training
     model.eval()
@@ -209,7 +209,7 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
 
     from georay.model import GeoRayModel, ModelConfig, collate, resolve_device, save_model
     from georay.model.checkpoint import load_weights, read_checkpoint
-    from georay.model.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
+    from georay.training.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
 
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,1 @@
+"""Evaluation: reference readers, the scorer (DESIGN.md §6), reports, control points, the held-out protocol."""
