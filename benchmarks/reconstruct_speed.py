@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import json, resource, sys, time
-from georay.reconstruct.pipeline import ReconstructJob, reconstruct
+from georay.reconstruct import ReconstructJob, reconstruct
 from georay.progress import Reporter
 t0 = time.monotonic()
 res = reconstruct(ReconstructJob(**json.loads(sys.argv[1])), Reporter("quiet"))

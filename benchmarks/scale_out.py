@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import json, resource, sys, time
-from georay.reconstruct.pipeline import ReconstructJob, reconstruct
+from georay.reconstruct import ReconstructJob, reconstruct
 from georay.progress import Reporter
 spec = json.loads(sys.argv[1])
 t0 = time.monotonic()
@@ -106,13 +106,14 @@ def main():
               f"{r['s_per_window']:.2f} |")
     one = [r for r in rows if r["workers"] == 1] or [r for r in rows if r["workers"] != "in-process"]
     if one:
-        from georay.reconstruct.pipeline import ReconstructJob, _tiles
+        from georay.reconstruct.job import job_default
+        from georay.reconstruct.plan import tile_starts
 
-        job = ReconstructJob(images=[], out_dsm="", out_sigma="")
-        starts, _ = _tiles(20000, job.window_px, job.overlap_px, 2)
+        window_px = job_default("window_px")
+        starts, _ = tile_starts(20000, window_px, job_default("overlap_px"), 2)
         n_win = len(starts) ** 2
         per = one[-1]["s_per_window"]  # one single-threaded worker, largest scene
-        print(f"\nestimate for one 20000² px reference view: {n_win} windows of {job.window_px} px x {per:.2f} s "
+        print(f"\nestimate for one 20000² px reference view: {n_win} windows of {window_px} px x {per:.2f} s "
               f"(one single-threaded worker) = {n_win * per / 3600:.1f} worker-hours: "
               + ", ".join(f"{n_win * per / 3600 / n:.1f} h on {n} workers" for n in (2, 8, 32))
               + " (plus the pre-pass: sweep on a decimated view and the pointing samples)")

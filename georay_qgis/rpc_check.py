@@ -1,29 +1,23 @@
 """Does a view carry an RPC camera? Read with GDAL (the RPC metadata domain), no backend needed.
 
 GDAL fills the RPC domain from GeoTIFF RPC tags and from ``.RPB`` / ``_RPC.TXT`` side-cars; a
-vendor XML next to the image (DIMAP ``RPC_*.XML``, DigitalGlobe ``<stem>.XML``) is read by the
-backend, so its presence also counts. The backend validates the coefficients themselves.
+vendor XML next to the image (DIMAP ``RPC_<stem>.XML``, DigitalGlobe ``<stem>.XML``) is read by
+the backend, so its presence also counts. Which names count is the backend's own rule,
+:mod:`georay_qgis.rpc_sidecars` (the same file as ``georay.camera.sidecars``). The backend
+validates the coefficients themselves.
 """
 
 from pathlib import Path
 
 from osgeo import gdal
 
+from .rpc_sidecars import rpc_sidecar, sidecar_names_text
+
 REQUIRED_RPC_KEYS = (
     "LINE_OFF", "SAMP_OFF", "LAT_OFF", "LONG_OFF", "HEIGHT_OFF",
     "LINE_SCALE", "SAMP_SCALE", "LAT_SCALE", "LONG_SCALE", "HEIGHT_SCALE",
     "LINE_NUM_COEFF", "LINE_DEN_COEFF", "SAMP_NUM_COEFF", "SAMP_DEN_COEFF",
 )  # fmt: skip
-
-
-def rpc_sidecar(path):
-    """A vendor RPC XML next to ``path`` (DIMAP ``RPC_<stem>.XML`` or ``<stem>.XML``), or None."""
-    path = Path(path)
-    for name in (f"RPC_{path.stem}.XML", f"RPC_{path.stem}.xml", f"{path.stem}.XML", f"{path.stem}.xml"):
-        candidate = path.with_name(name)
-        if candidate.is_file():
-            return candidate
-    return None
 
 
 def rpc_problem(path, label=None):
@@ -38,7 +32,8 @@ def rpc_problem(path, label=None):
             return ""
         return (
             f"View '{label}' ({path}) has no RPC camera: GDAL finds no RPC tags in it and no "
-            ".RPB, _RPC.TXT or RPC XML file next to it. Reconstruct needs the images as the "
+            ".RPB or _RPC.TXT file next to it, and there is no RPC XML beside it "
+            f"({sidecar_names_text(path)}). Reconstruct needs the images as the "
             "vendor delivered them (not orthorectified or re-saved without their RPCs)."
         )
     missing = [key for key in REQUIRED_RPC_KEYS if not str(metadata.get(key, "")).strip()]

@@ -54,11 +54,21 @@ def headline(label: str, out: dict) -> None:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="demo-output")
-    ap.add_argument("--seed", type=int, default=9500, help="synthetic scene seed (held out: >= 9000)")
+    ap.add_argument("--seed", default="9500", help="synthetic scene seed (a held-out one)")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--model", default=None, help="model file (default: the embedded one)")
     ap.add_argument("--pleiades", action="store_true", help="also reconstruct the real Pleiades pair")
     args = ap.parse_args()
+    from georay.errors import BadInput
+    from georay.synth.tiers import seed_range
+
+    try:
+        seeds = seed_range(args.seed, held_out=True, option="--seed")  # a held-out seed: honest numbers
+    except BadInput as exc:
+        sys.exit(str(exc))
+    if len(seeds) != 1:
+        sys.exit(f"--seed {args.seed}: give one seed, not a range")
+    args.seed = seeds[0]
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     scene = out / f"scene_L1_{args.seed}"

@@ -77,7 +77,9 @@ def write_geotiff(
     tags: dict | None = None,
     band_descriptions: list[str] | None = None,
     overviews: bool = True,
-    units: str | None = None,
+    units: str | list[str] | None = None,
+    band_tags: list[dict] | None = None,
+    profile: dict | None = None,
 ) -> Path:
     """Write a 2-D (or [bands, H, W]) array as a tiled, compressed GeoTIFF, atomically.
 
@@ -85,10 +87,15 @@ def write_geotiff(
         path: destination; written under a temporary name, then renamed.
         array: float or integer raster; NaN is written as ``nodata`` for float rasters.
         crs, transform: rasterio CRS and affine transform of the grid.
-        nodata: nodata value (``-9999`` by default, DESIGN.md §3).
+        nodata: nodata value (:data:`NODATA` by default, DESIGN.md §3).
         tags: dataset metadata tags (e.g. model, views, datum, control budget).
+        band_descriptions: one per band; an empty entry leaves that band without one.
         overviews: build internal overviews (:func:`build_overviews`).
-        units: band unit string, e.g. ``"metre"``.
+        units: band unit string for every band, e.g. ``"metre"``, or one per band (empty: none).
+        band_tags: per-band metadata tags, one dict per band.
+        profile: a rasterio profile to write with instead of :func:`geotiff_profile`'s (e.g. the
+            input's, to write a file like it: tiling, compression, interleave); the size, band
+            count, dtype, CRS, transform and nodata are this call's.
     """
     import rasterio
 
@@ -98,20 +105,33 @@ def write_geotiff(
     if nodata is not None and data.dtype.kind == "f":
         data = np.where(np.isfinite(data), data, nodata).astype(data.dtype, copy=False)
     count, height, width = data.shape
-    profile = geotiff_profile(width, height, crs, transform, dtype=data.dtype.name, nodata=nodata, count=count)
+    if profile is None:
+        profile = geotiff_profile(width, height, crs, transform, dtype=data.dtype.name, nodata=nodata, count=count)
+    else:
+        profile = {**profile, "width": width, "height": height, "count": count, "dtype": data.dtype.name,
+                   "crs": crs, "transform": transform, "nodata": nodata}
     with atomic_output(path) as tmp:
         with rasterio.open(tmp, "w", **profile) as dst:
             dst.write(data)
             if tags:
                 dst.update_tags(**{k: str(v) for k, v in tags.items()})
-            for i in range(count):
-                if band_descriptions:
-                    dst.set_band_description(i + 1, band_descriptions[i])
-                if units:
-                    dst.set_band_unit(i + 1, units)
+            _describe_bands(dst, band_descriptions, units, band_tags)
             if overviews:
                 build_overviews(dst)
     return Path(path)
+
+
+def _describe_bands(dst, descriptions, units, band_tags) -> None:
+    """Set each band's description, unit and tags where given (see :func:`write_geotiff`)."""
+    if isinstance(units, str):
+        units = [units] * dst.count
+    for i in range(dst.count):
+        if descriptions and descriptions[i]:
+            dst.set_band_description(i + 1, descriptions[i])
+        if units and units[i]:
+            dst.set_band_unit(i + 1, units[i])
+        if band_tags and band_tags[i]:
+            dst.update_tags(i + 1, **band_tags[i])
 
 
 def build_overviews(dataset) -> None:

@@ -29,7 +29,7 @@ from ..rpc_check import rpc_problem
 from ..styles import DSM, SIGMA, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, option_value, require_file
 
-MAX_VIEWS = 6
+MAX_VIEWS = 6  # the backend refuses more; checked here so the dialog says so before running
 DEVICES = [("auto", "auto (CUDA when the backend has it, else CPU)"), ("cpu", "CPU"), ("cuda", "CUDA GPU")]
 DATUMS = [("ellipsoid", "WGS84 ellipsoid (the RPC frame)"), ("egm96", "EGM96 geoid (orthometric)")]
 SCHEDULER_PATTERN = re.compile(r"^(local|threads|tcp://[^\s:/]+:\d+)$")
@@ -40,47 +40,58 @@ def reconstruct_args(
     views,
     out_dsm,
     out_sigma,
-    reference_view=0,
+    reference_view=None,
     aoi_lonlat=None,
     aoi_file=None,
     resolution_m=None,
-    device="auto",
+    device=None,
     model=None,
-    vertical_datum="ellipsoid",
+    vertical_datum=None,
     scheduler=None,
 ):
     """The ``georay reconstruct`` argument list.
 
+    An option left None is not passed: the backend's default applies (this side holds no copy).
+
     Args:
         views: image paths (2..6), each with its RPC camera.
         out_dsm, out_sigma: GeoTIFF paths to write.
-        reference_view: index into ``views`` (0 = first).
+        reference_view: index into ``views`` (0 = first); None = the backend's (the first).
         aoi_lonlat: ``(min_lon, min_lat, max_lon, max_lat)`` degrees, or None.
         aoi_file: a GeoJSON polygon (EPSG:4326) instead of ``aoi_lonlat``.
-        resolution_m: output ground sample distance in metres; None = the reference view's GSD.
-        device: ``auto``, ``cpu`` or ``cuda``.
+        resolution_m: output cell size in metres; None = the backend's (the reference view's GSD).
+        device: ``auto``, ``cpu`` or ``cuda``; None = the backend's (auto).
         model: a model file; None = the backend's embedded default.
-        vertical_datum: ``ellipsoid`` or ``egm96``.
+        vertical_datum: ``ellipsoid`` or ``egm96``; None = the backend's (the ellipsoid).
         scheduler: None (in-process), ``local``, ``threads`` or ``tcp://host:port``.
     """
     if len(views) < 2:
         raise ValueError("reconstruct needs at least two views")
     if aoi_lonlat is not None and aoi_file is not None:
         raise ValueError("give either an AOI extent or an AOI file, not both")
-    args = ["--images", *[str(v) for v in views], "--reference-view", str(int(reference_view))]
+    args = ["--images", *[str(v) for v in views]]
+    if reference_view is not None:
+        args += ["--reference-view", str(int(reference_view))]
     if aoi_lonlat is not None:
         args += ["--aoi", ",".join(f"{float(v):.9f}" for v in aoi_lonlat)]
     if aoi_file is not None:
         args += ["--aoi-file", str(aoi_file)]
     if resolution_m is not None:
         args += ["--resolution", f"{float(resolution_m):g}"]
-    args += ["--device", device]
+    if device:
+        args += ["--device", device]
     if model:
         args += ["--model", str(model)]
-    args += ["--vertical-datum", vertical_datum]
+    if vertical_datum:
+        args += ["--vertical-datum", vertical_datum]
     if scheduler:
         args += ["--scheduler", scheduler]
     return args + ["--out-dsm", str(out_dsm), "--out-sigma", str(out_sigma)]
+
+
+def given(parameters, name):
+    """True when an optional parameter was set (not None, not empty)."""
+    return parameters.get(name) not in (None, "")
 
 
 def resolve_model(value, models_folder):
@@ -140,7 +151,8 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         "Views: the images as delivered, with RPC tags, .RPB, _RPC.TXT or RPC XML next to them. "
         "Reference view: position in the views list, 0 = the first. Area of interest: an extent, "
         "or a polygon layer (use one, not both); empty = the reference view's footprint. "
-        "Resolution: empty = the reference view's ground sample distance.\n\n"
+        "Reference view, resolution and vertical datum left empty take the backend's defaults "
+        "(the first view, the reference view's ground sample distance, the WGS84 ellipsoid).\n\n"
         "The heights are only as absolute as the RPCs: correct the datum with Apply Control when "
         "you have ground control points."
     )
@@ -151,13 +163,13 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         self.addParameter(QgsProcessingParameterMultipleLayers(self.VIEWS, self.tr("Views (images with RPC cameras)"), QgsProcessing.TypeRaster))
         self.addParameter(QgsProcessingParameterNumber(
-            self.REFERENCE_VIEW, self.tr("Reference view (position in the views list, 0 = first)"),
-            QgsProcessingParameterNumber.Integer, 0, False, 0, MAX_VIEWS - 1))
+            self.REFERENCE_VIEW, self.tr("Reference view (position in the views list, 0 = first; empty = the backend's default)"),
+            QgsProcessingParameterNumber.Integer, None, True, 0, MAX_VIEWS - 1))
         self.addParameter(QgsProcessingParameterExtent(self.AOI, self.tr("Area of interest (extent)"), optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.AOI_LAYER, self.tr("Area of interest (polygon layer)"), [QgsProcessing.TypeVectorPolygon], optional=True))
         self.addParameter(QgsProcessingParameterNumber(
-            self.RESOLUTION, self.tr("Resolution (m; empty = the reference view's ground sample distance)"),
+            self.RESOLUTION, self.tr("Resolution (m; empty = the backend's default, the reference view's GSD)"),
             QgsProcessingParameterNumber.Double, None, True, 0.05, 100.0))
         device_default = [value for value, _ in DEVICES].index(settings.default_device())
         self.addParameter(QgsProcessingParameterEnum(
@@ -168,7 +180,8 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         model.setFlags(model.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(model)
         self.addParameter(QgsProcessingParameterEnum(
-            self.VERTICAL_DATUM, self.tr("Vertical datum of the heights"), [label for _, label in DATUMS], defaultValue=0))
+            self.VERTICAL_DATUM, self.tr("Vertical datum of the heights (empty = the backend's default, the ellipsoid)"),
+            [label for _, label in DATUMS], optional=True))
         scheduler = QgsProcessingParameterString(
             self.SCHEDULER, self.tr("Scheduler (empty = in-process; local, threads or tcp://host:port of a Dask cluster)"),
             optional=True)
@@ -192,14 +205,13 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         if len(views) > MAX_VIEWS:
             return f"Reconstruct takes at most {MAX_VIEWS} views; got {len(views)}."
         reference = self.parameterAsInt(parameters, self.REFERENCE_VIEW, context)
-        if reference >= len(views):
+        if given(parameters, self.REFERENCE_VIEW) and reference >= len(views):
             return f"Reference view {reference} does not exist: there are {len(views)} views (0 to {len(views) - 1})."
         for layer in views:
             problem = rpc_problem(layer_path(layer), layer.name())
             if problem:
                 return problem
-        has_extent = parameters.get(self.AOI) not in (None, "")
-        if has_extent and parameters.get(self.AOI_LAYER) not in (None, ""):
+        if given(parameters, self.AOI) and given(parameters, self.AOI_LAYER):
             return "Give the area of interest either as an extent or as a polygon layer, not both."
         scheduler = (self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip()
         if scheduler and not SCHEDULER_PATTERN.match(scheduler):
@@ -211,11 +223,11 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
 
     def _aoi(self, parameters, context):
         """``(aoi_lonlat, aoi_file)`` from the AOI parameters."""
-        if parameters.get(self.AOI) not in (None, ""):
+        if given(parameters, self.AOI):
             rect = self.parameterAsExtent(parameters, self.AOI, context, QgsCoordinateReferenceSystem(WGS84))
             if not rect.isNull() and not rect.isEmpty():
                 return (rect.xMinimum(), rect.yMinimum(), rect.xMaximum(), rect.yMaximum()), None
-        if parameters.get(self.AOI_LAYER) not in (None, ""):
+        if given(parameters, self.AOI_LAYER):
             source = self.parameterAsSource(parameters, self.AOI_LAYER, context)
             if source is not None:
                 path = QgsProcessingUtils.generateTempFilename("georay_aoi.geojson")
@@ -225,20 +237,22 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
     def process(self, parameters, context, feedback):
         views = [layer_path(layer) for layer in self.parameterAsLayerList(parameters, self.VIEWS, context)]
         aoi_lonlat, aoi_file = self._aoi(parameters, context)
-        resolution = parameters.get(self.RESOLUTION)
         out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT_DSM, context)
         out_sigma = self.parameterAsOutputLayer(parameters, self.OUTPUT_SIGMA, context)
         args = reconstruct_args(
             views,
             out_dsm,
             out_sigma,
-            reference_view=self.parameterAsInt(parameters, self.REFERENCE_VIEW, context),
+            reference_view=self.parameterAsInt(parameters, self.REFERENCE_VIEW, context)
+            if given(parameters, self.REFERENCE_VIEW) else None,
             aoi_lonlat=aoi_lonlat,
             aoi_file=aoi_file,
-            resolution_m=None if resolution in (None, "") else self.parameterAsDouble(parameters, self.RESOLUTION, context),
+            resolution_m=self.parameterAsDouble(parameters, self.RESOLUTION, context)
+            if given(parameters, self.RESOLUTION) else None,
             device=option_value(DEVICES, self.parameterAsEnum(parameters, self.DEVICE, context)),
             model=resolve_model(self.parameterAsFile(parameters, self.MODEL, context), settings.models_folder()),
-            vertical_datum=option_value(DATUMS, self.parameterAsEnum(parameters, self.VERTICAL_DATUM, context)),
+            vertical_datum=option_value(DATUMS, self.parameterAsEnum(parameters, self.VERTICAL_DATUM, context))
+            if given(parameters, self.VERTICAL_DATUM) else None,
             scheduler=(self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip() or None,
         )
         for directory in {os.path.dirname(out_dsm), os.path.dirname(out_sigma)}:

@@ -16,7 +16,9 @@ import rasterio
 
 from georay.camera.geodesy import utm_to_lonlat
 from georay.errors import BadInput
-from georay.evaluation.control import choose_mode, control_dsm, gpkg_point, read_points
+from georay.evaluation.control import choose_mode, control_dsm
+from georay.evaluation.control_points import gpkg_point, read_points
+from georay.io import NODATA
 
 from .test_score import EPSG, SIZE, X0, Y0, _run_cli, grid_coords, surface, write_raster
 
@@ -105,7 +107,7 @@ def test_injected_plane_is_recovered_from_ten_points(scene):
         assert (dst.crs, dst.transform, dst.shape, dst.dtypes, dst.nodata) == (src.crs, src.transform, src.shape, src.dtypes, src.nodata)
         got = dst.read(1)
         tags = dst.tags()
-    assert np.all(got[:3, :3] == -9999.0)
+    assert np.all(got[:3, :3] == NODATA)
     ok = np.isfinite(dsm_values)
     assert np.allclose(got[ok], truth[ok].astype(np.float32), atol=1e-3)
     assert tags["MODEL"] == "test" and tags["GEORAY_CONTROL_MODE"] == "affine" and tags["CONTROL_BUDGET_K"] == "10"

@@ -1,10 +1,11 @@
 """Control points picked from a truth DSM for the SatGauge control budgets."""
 
 import numpy as np
+import pytest
 import rasterio
 from rasterio.transform import from_origin
 
-from georay.evaluation.control import read_points
+from georay.evaluation.control_points import read_points
 from georay.evaluation.protocol import pick_control_points, write_points_csv
 
 
@@ -61,8 +62,6 @@ def test_control_points_avoid_nodata(tmp_path):
 
 
 def test_agreement_of_two_dsms_on_different_grids(tmp_path):
-    import pytest
-
     from georay.errors import BadInput
     from georay.evaluation.protocol import agreement
 
@@ -95,14 +94,27 @@ def test_agreement_of_two_dsms_on_different_grids(tmp_path):
 
 
 def test_seed_ranges_keep_to_their_side_of_the_held_out_line():
-    import pytest
-
     from georay.errors import BadInput
-    from georay.evaluation.protocol import seed_range
+    from georay.synth.tiers import seed_range
 
     assert seed_range("9000-9002", held_out=True) == [9000, 9001, 9002]
     assert seed_range("8000", held_out=False) == [8000]
+    assert seed_range(" 8998 - 9001 ") == [8998, 8999, 9000, 9001]  # either side (synth-dataset)
     with pytest.raises(BadInput, match="held-out seeds only"):
         seed_range("8999-9001", held_out=True)
     with pytest.raises(BadInput, match="never used to fit or choose"):
         seed_range("8990-9000", held_out=False)
+
+
+@pytest.mark.parametrize("text, says", [
+    ("abc", "is not a seed range"), ("", "is not a seed range"), ("-3", "is not a seed range"),
+    ("1-2-3", "is not a seed range"), ("9000.5", "is not a seed range"),
+    ("9005-9001", "runs backwards; write the smaller seed first \\(9001-9005\\)"),
+    ("0-3000000000", "below 2\\^31"), ("0-200000", "more than 100000"),
+])
+def test_malformed_seed_ranges_are_refused_clearly(text, says):
+    from georay.errors import BadInput
+    from georay.synth.tiers import seed_range
+
+    with pytest.raises(BadInput, match=f"--seeds '{text}'.*{says}"):
+        seed_range(text, held_out=True)

@@ -7,8 +7,9 @@ import rasterio
 from georay.camera.rpc import ImageBias
 from georay.camera.rpc_readers import load_rpc
 from georay.errors import BadInput
+from georay.grid import Grid
 from georay.reconstruct.matching import relative_pointing, sweep_bracket
-from georay.reconstruct.rasterize import Grid, grid_for_bounds, rasterize_reference_heights, splat_points
+from georay.reconstruct.rasterize import fill_small_gaps, splat_points
 
 from .conftest import PAIR
 
@@ -65,7 +66,7 @@ def test_relative_pointing_recovers_an_injected_bias_across_epipolar_lines(pair,
 
 
 def test_splat_keeps_the_highest_point_per_cell():
-    grid = Grid(32740, 0.0, 10.0, 1.0, 10, 10)
+    grid = Grid.north_up(32740, 0.0, 10.0, 1.0, 10, 10)
     x = np.array([0.2, 0.7, 5.5, 20.0])
     y = np.array([9.5, 9.6, 4.5, 4.5])
     dsm, sig = splat_points(grid, x, y, np.array([1.0, 3.0, 2.0, 9.0]), np.array([0.1, 0.3, 0.2, 0.9]))
@@ -74,22 +75,26 @@ def test_splat_keeps_the_highest_point_per_cell():
     assert np.isfinite(dsm).sum() == 2  # the point outside the grid is dropped
 
 
-def test_rasterize_a_flat_surface_fills_the_grid(pair):
-    ref = pair[1][0]
-    h = np.full((64, 64), 2300.0)
+def test_rays_cut_at_a_flat_surface_fill_the_grid(pair):
     from georay.camera.geodesy import lonlat_to_utm
 
+    ref = pair[1][0]
     lon, lat = ref.localize(np.array([200.0, 264.0]), np.array([300.0, 364.0]), np.full(2, 2300.0))
     x, y = lonlat_to_utm(lon, lat, 32740)
-    grid = grid_for_bounds(32740, min(x) + 4, min(y) + 4, max(x) - 4, max(y) - 4, 0.5)
-    dsm, sig = rasterize_reference_heights(ref, grid, 200, 300, h, np.full_like(h, 0.5))
+    grid = Grid.for_bounds(32740, min(x) + 4, min(y) + 4, max(x) - 4, max(y) - 4, 0.5)
+    # 2 × 2 rays per pixel of the 64 × 64 px window at (200, 300), cut at 2300 m
+    cols, rows = np.meshgrid(200 + (np.arange(128) + 0.5) / 2, 300 + (np.arange(128) + 0.5) / 2)
+    h = np.full(cols.size, 2300.0)
+    lon, lat = ref.localize(cols.ravel(), rows.ravel(), h)
+    px, py = lonlat_to_utm(lon, lat, 32740)
+    dsm, sig = fill_small_gaps(*splat_points(grid, px, py, h, np.full_like(h, 0.5)), 3.0)
     assert np.isfinite(dsm).mean() > 0.99
     np.testing.assert_allclose(dsm[np.isfinite(dsm)], 2300.0)
 
 
 def test_bad_resolution():
     with pytest.raises(BadInput, match="--resolution"):
-        grid_for_bounds(32740, 0, 0, 10, 10, 0.0)
+        Grid.for_bounds(32740, 0, 0, 10, 10, 0.0)
 
 
 def test_interpolated_warp_matches_tracing_every_pixel(pair):

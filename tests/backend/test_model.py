@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from georay.camera.rpc import ImageBias, disparity_rate
+from georay.camera.windows import source_window
 from georay.errors import BadInput
-from georay.model import Bracket, GeoRayModel, ModelConfig, compute_ray_geometry, load_model, save_model
+from georay.model import Bracket, GeoRayModel, ModelConfig, Window, compute_ray_geometry, load_model, save_model
 from georay.model.backbones import LoRALinear, TinyViT
 from georay.model.checkpoint import resolve_device
-from georay.model.rays import source_window_for
 
 from .model_scenes import cameras, render
 
@@ -36,7 +36,8 @@ def scene():
     images, truths = zip(*(render(r, SIZE, centre, seed=3) for r in rpcs))
     truth = truths[0][16:48, 16:48]
     bracket = Bracket(float(truth.min()) - 6.0, float(truth.max()) + 6.0)
-    wins = [source_window_for(rpcs[0], r, REF_WIN, bracket, SRC_SIZE) for r in rpcs[1:]]
+    wins = [Window(*source_window(rpcs[0], r, REF_WIN, (bracket.lo_m, bracket.hi_m), size=SRC_SIZE))
+            for r in rpcs[1:]]
     return {"rpcs": rpcs, "images": list(images), "bracket": bracket, "src_windows": wins, "truth": truth}
 
 
@@ -268,7 +269,7 @@ def test_checkpoint_rebuilds_its_own_model(model, scene, tmp_path):
 
 
 def test_sigma_calibration_of_a_model_file_is_applied_to_its_own_modes_only(model, scene, tmp_path):
-    from georay.reconstruct.pipeline import NetworkEstimator
+    from georay.reconstruct.estimators import NetworkEstimator
 
     cal = {"scale": 1.7, "datum_m": 0.8}
     path = save_model(model, tmp_path / "cal.safetensors", {"sigma_calibration": cal})

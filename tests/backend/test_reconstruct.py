@@ -117,7 +117,7 @@ def test_image_without_rpc_is_refused(tmp_path, capsys):
 
 def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
     from georay.reconstruct.matching import SweepResult
-    from georay.reconstruct.pipeline import window_bracket
+    from georay.reconstruct.plan import window_bracket
 
     hm = np.full((64, 64), np.nan)
     hm[:32] = 100.0
@@ -136,9 +136,9 @@ def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
 
 @pytest.mark.parametrize("length", [700, 760, 1460, 257, 256, 100, 4001])
 def test_windows_share_the_length_evenly_and_overlap_enough(length):
-    from georay.reconstruct.pipeline import _tiles
+    from georay.reconstruct.plan import tile_starts
 
-    starts, tile = _tiles(length, 256, 48, 2)
+    starts, tile = tile_starts(length, 256, 48, 2)
     assert tile == min(256, length - length % 2)  # one window size whatever the length: flat memory
     assert starts[0] == 0 and starts[-1] + tile >= length - 1  # covered (an odd pixel may be left at the end)
     gaps = np.diff(starts)
@@ -162,7 +162,7 @@ def test_a_sweep_viewed_through_a_crop_of_the_full_resolution_image():
 
 
 def test_sub_rays_interpolate_slopes_and_keep_edges_sharp():
-    from georay.reconstruct.pipeline import upsample_heights
+    from georay.reconstruct.worker import upsample_heights
 
     j = np.arange(12.0)
     ramp = np.tile(100.0 + 0.8 * j, (10, 1))  # 0.8 m per output pixel: a slope

@@ -14,7 +14,8 @@ import pytest
 import rasterio
 
 from georay.progress import Reporter
-from georay.reconstruct.pipeline import BLOCK, ReconstructJob, reconstruct
+from georay.reconstruct import ReconstructJob, reconstruct
+from georay.reconstruct.writer import BLOCK
 from georay.synth import make_scene
 
 

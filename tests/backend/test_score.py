@@ -18,16 +18,12 @@ from rasterio.crs import CRS
 from rasterio.transform import from_origin
 
 from georay.errors import BadInput
-from georay.evaluation.score import (
-    align,
-    ause,
-    discontinuity_mask,
-    read_tiles,
-    score_arrays,
-    score_files,
-    sign_flip_p,
-    summarize_tiles,
-)
+from georay.evaluation.alignment import align
+from georay.evaluation.reference import read_tiles
+from georay.evaluation.score import discontinuity_mask, score_arrays, score_files
+from georay.evaluation.summary import sign_flip_p, summarize_tiles
+from georay.evaluation.uncertainty import ause
+from georay.io import NODATA
 
 EPSG = 32740
 X0, Y0 = 340_000.0, 7_660_000.0
@@ -48,7 +44,7 @@ def grid_coords(n=SIZE):
     return cols, rows
 
 
-def write_raster(path, data, crs=f"EPSG:{EPSG}", transform=None, tags=None, nodata=-9999.0):
+def write_raster(path, data, crs=f"EPSG:{EPSG}", transform=None, tags=None, nodata=NODATA):
     """A float32 GeoTIFF of ``data`` (NaN → nodata)."""
     data = np.where(np.isfinite(data), data, nodata).astype(np.float32)
     transform = transform or from_origin(X0, Y0, 1.0, 1.0)
@@ -311,8 +307,8 @@ def test_cli_single_dsm_writes_json_html_and_error_raster(tmp_path, truth):
     assert "Abs. MAE" in page and "Inputs and datums" in page
     with rasterio.open(err_path) as src:
         err = src.read(1)
-        assert src.nodata == -9999.0 and src.dtypes[0] == "float32"
-        assert np.all(err[:4, :4] == -9999.0)
+        assert src.nodata == NODATA and src.dtypes[0] == "float32"
+        assert np.all(err[:4, :4] == NODATA)
         expected = (dsm_values - truth).astype(np.float32)
         assert np.allclose(err[4:, 4:], expected[4:, 4:], atol=1e-4)
 

@@ -1,4 +1,4 @@
-"""SatGauge-synth (issue 3): contract of the tiles, rigorous geometry, rendering, tiers, determinism.
+"""SatGauge-synth: contract of the tiles, rigorous geometry, rendering, tiers, determinism.
 
 Scenes are tiny (64-128 px) and made once per module.
 """
@@ -15,8 +15,9 @@ from georay.camera.rpc import ImageBias, RPCModel, disparity_rate
 from georay.camera.rpc_readers import load_rpc
 from georay.cli import main
 from georay.errors import BadInput
+from georay.grid import Grid
 from georay.synth import load_scene, make_scene, scene_cameras, scene_unbiased_rpcs
-from georay.synth.render import Grid, RayField, bilinear
+from georay.synth.raycast import RayField, bilinear, grid_index
 from georay.synth.rpcfit import apply_bias, fit_rpc
 from georay.synth.sensor import convergence_deg, ecef_to_geodetic
 from georay.synth.tiers import TIERS
@@ -167,7 +168,7 @@ def test_rpc_fit_fails_a_wrong_camera():
 def test_ray_field_follows_the_rigorous_lines_of_sight(l1):
     out, scene = l1
     z, transform, _ = _dsm(out)
-    grid = Grid(transform.c, transform.f, transform.a, z.shape[1], z.shape[0], scene["utm_epsg"])
+    grid = Grid.north_up(scene["utm_epsg"], transform.c, transform.f, transform.a, z.shape[1], z.shape[0])
     cam = scene_cameras(scene)[1]
     rays = RayField(cam, grid, z.min() - 1, z.max() + 1)
     rng = np.random.default_rng(2)
@@ -175,14 +176,14 @@ def test_ray_field_follows_the_rigorous_lines_of_sight(l1):
     u, v = rays.at(rays.coefficients(col, row), h)
     lon, lat = cam.localize(col, row, h)
     x, y = lonlat_to_utm(lon, lat, scene["utm_epsg"])
-    u0, v0 = grid.to_index(x, y)
+    u0, v0 = grid_index(grid, x, y)
     assert max(np.abs(u - u0).max(), np.abs(v - v0).max()) < 1e-3  # cells
 
 
 def test_truth_views_hold_the_first_surface_hit(l1):
     out, scene = l1
     z, transform, _ = _dsm(out)
-    grid = Grid(transform.c, transform.f, transform.a, z.shape[1], z.shape[0], scene["utm_epsg"])
+    grid = Grid.north_up(scene["utm_epsg"], transform.c, transform.f, transform.a, z.shape[1], z.shape[0])
     for k, cam in enumerate(scene_cameras(scene)):
         with rasterio.open(out / f"truth_view_{k}.tif") as ds:
             truth = ds.read(1).astype(float)
@@ -190,7 +191,7 @@ def test_truth_views_hold_the_first_surface_hit(l1):
         i, j = np.meshgrid(np.arange(0, 96, 7), np.arange(0, 96, 7), indexing="ij")
         h = truth[i, j]
         lon, lat = cam.localize(j + 0.5, i + 0.5, h)
-        u, v = grid.to_index(*lonlat_to_utm(lon, lat, scene["utm_epsg"]))
+        u, v = grid_index(grid, *lonlat_to_utm(lon, lat, scene["utm_epsg"]))
         np.testing.assert_allclose(bilinear(z, u, v), h, atol=0.02)
 
 
@@ -225,7 +226,7 @@ def test_ground_behind_a_tall_building_is_hidden_where_the_rigorous_model_says(l
     cam = scene_cameras(scene)[k]
     with rasterio.open(out / f"truth_view_{k}.tif") as ds:
         truth = ds.read(1).astype(float)
-    grid = Grid(transform.c, transform.f, transform.a, z.shape[1], z.shape[0], scene["utm_epsg"])
+    grid = Grid.north_up(scene["utm_epsg"], transform.c, transform.f, transform.a, z.shape[1], z.shape[0])
     from scipy import ndimage
 
     ground = z <= ndimage.minimum_filter(z, size=41) + 0.3  # open ground (streets, yards)
@@ -247,7 +248,7 @@ def test_ground_behind_a_tall_building_is_hidden_where_the_rigorous_model_says(l
     s = np.linspace(0.4, (z.max() - h.min() + 2) / np.cos(np.radians(views[k]["zenith_deg"] + 3)), 600)
     p = g[:, None, :] + s[None, :, None] * d[:, None, :]
     plon, plat, ph = ecef_to_geodetic(p)
-    u, v = grid.to_index(*lonlat_to_utm(plon, plat, scene["utm_epsg"]))
+    u, v = grid_index(grid, *lonlat_to_utm(plon, plat, scene["utm_epsg"]))
     hidden = np.any(bilinear(z, u, v) > ph + 0.05, axis=1)
     seen_h = bilinear(truth, col - 0.5, row - 0.5)
     render_hidden = seen_h > h + 1.0

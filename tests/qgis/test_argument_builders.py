@@ -19,8 +19,8 @@ def test_reconstruct_args_defaults_and_aoi_file(qgis_app):
     from georay_qgis.algorithms.reconstruct import reconstruct_args
 
     args = reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", aoi_file="aoi.geojson")
-    assert args == ["--images", "a.tif", "b.tif", "--reference-view", "0", "--aoi-file", "aoi.geojson",
-                    "--device", "auto", "--vertical-datum", "ellipsoid", "--out-dsm", "d.tif", "--out-sigma", "s.tif"]
+    # what is not given is not passed: the backend owns the defaults
+    assert args == ["--images", "a.tif", "b.tif", "--aoi-file", "aoi.geojson", "--out-dsm", "d.tif", "--out-sigma", "s.tif"]
     with pytest.raises(ValueError):
         reconstruct_args(["a.tif"], "d.tif", "s.tif")
     with pytest.raises(ValueError):

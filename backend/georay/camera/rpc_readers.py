@@ -1,8 +1,9 @@
 """Readers of RPC metadata: every format returns an :class:`georay.camera.rpc.RPCModel`.
 
 GDAL reads what it knows (GeoTIFF RPC tags, ``.RPB`` and ``_RPC.TXT`` sidecars); GeoRay parses
-the vendor XML files (Pleiades/SPOT DIMAP, DigitalGlobe/WorldView), IKONOS-style text and the
-JSON files of the DFC2019 / Sat-NeRF datasets. Each parser turns text into the plain dict of
+the vendor XML files (Pleiades/SPOT DIMAP, DigitalGlobe/WorldView), given directly or found beside
+an image by the names of :mod:`georay.camera.sidecars`, IKONOS-style text and the JSON files of
+the DFC2019 / Sat-NeRF datasets. Each parser turns text into the plain dict of
 GDAL RPC metadata strings; :meth:`RPCModel.from_gdal_dict` validates it.
 """
 
@@ -19,6 +20,7 @@ from xml.etree import ElementTree
 import numpy as np
 
 from georay.camera.rpc import RPCModel
+from georay.camera.sidecars import rpc_sidecar, sidecar_names_text
 from georay.errors import BadInput, InvalidRPCError, NoRPCError, UnsupportedRPCFormat
 
 FORMATS_UNDERSTOOD = (
@@ -33,7 +35,8 @@ def load_rpc(path: str | os.PathLike) -> RPCModel:
     """Read the RPC camera of an image or an RPC file.
 
     Args:
-        path: a raster (GeoTIFF RPC tags, or a ``.RPB`` / ``_RPC.TXT`` sidecar next to it), or an
+        path: a raster (GeoTIFF RPC tags, a ``.RPB`` / ``_RPC.TXT`` sidecar next to it, or else a
+            vendor XML beside it named as :data:`georay.camera.sidecars.RPC_SIDECAR_NAMES` says), or an
             RPC file: ``.RPB``, ``_RPC.TXT``, DIMAP or DigitalGlobe ``.XML``, IKONOS-style
             ``.txt``, ``.json`` with an ``rpc`` key.
 
@@ -80,8 +83,12 @@ def _from_raster(path: Path) -> RPCModel:
             f"{path}: neither a raster GDAL can open nor an RPC file. Formats understood: {FORMATS_UNDERSTOOD}"
         ) from None
     if not md:
+        sidecar = rpc_sidecar(path)
+        if sidecar is not None:
+            return _from_xml(sidecar)
         raise NoRPCError(
-            f"{path}: this image has no RPC metadata (no RPC tags and no .RPB or _RPC.TXT next to it). "
+            f"{path}: this image has no RPC metadata (no RPC tags, no .RPB or _RPC.TXT next to it, and no "
+            f"RPC XML beside it: {sidecar_names_text(path)}). "
             "Use the vendor's original image, or put its RPC file beside it with the same base name"
         )
     return RPCModel.from_gdal_dict(md, source=str(path))

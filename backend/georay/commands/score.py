@@ -17,7 +17,7 @@ HELP = "score a DSM (and its σ) against a reference DSM or lidar point cloud (S
 
 def add_arguments(parser) -> None:
     """Declare the command's options."""
-    from georay.evaluation.score import DEFAULT_MAX_SHIFT_M
+    from georay.evaluation.alignment import DEFAULT_MAX_SHIFT_M
 
     parser.add_argument("--dsm", help="DSM GeoTIFF to score (heights in metres)")
     parser.add_argument("--sigma", help="σ raster (1-sigma height uncertainty, metres) on the DSM's grid")
@@ -102,7 +102,9 @@ def _run_single(args, reporter) -> dict:
 
 def _run_tiles(args, reporter) -> dict:
     from georay.evaluation import report
-    from georay.evaluation.score import headline, read_tiles, score_files, summarize_tiles
+    from georay.evaluation.reference import read_tiles
+    from georay.evaluation.score import headline, score_files
+    from georay.evaluation.summary import summarize_tiles
 
     tiles = read_tiles(args.tiles)
     rows, details, errors = [], [], []

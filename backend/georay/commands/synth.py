@@ -9,7 +9,8 @@ HELP = "make a synthetic satellite tile: RPC views, truth DSM, per-view truth he
 def add_arguments(p):
     p.add_argument("--tier", required=True, help="L1 (in-domain, ~30° convergence), L2 (new region, 15-20°), "
                    "L3 (0.3 m city, oblique ~40°)")
-    p.add_argument("--seed", required=True, help="integer seed; < 9000 training, >= 9000 held out")
+    p.add_argument("--seed", required=True, help="integer seed; the high seeds (from HELD_OUT_SEED "
+                   "of georay.synth.tiers) are held out for evaluation")
     p.add_argument("--size", default="512", help="image width and height in pixels (default 512)")
     p.add_argument("--views", default="3", help="number of views (default 3; view 0 is the reference)")
     p.add_argument("--bias-px", default=None, help="common pointing bias in px (per-view part is half); default 1")

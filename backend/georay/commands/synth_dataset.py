@@ -5,37 +5,15 @@ from __future__ import annotations
 NAME = "synth-dataset"
 HELP = "make many synthetic tiles in parallel processes (DIR/<tier>_<seed>/ each, progress merged)"
 
-MAX_TILES = 100_000
-
 
 def add_arguments(p):
     p.add_argument("--tier", required=True, help="L1, L2 or L3")
-    p.add_argument("--seeds", required=True, help="inclusive seed range A-B (or one seed); seeds >= 9000 are held out")
+    p.add_argument("--seeds", required=True, help="inclusive seed range A-B (or one seed); the high seeds (from "
+                   "HELD_OUT_SEED of georay.synth.tiers) are held out")
     p.add_argument("--out", required=True, help="output folder; each tile goes to OUT/<tier>_<seed>/")
     p.add_argument("--size", default="512", help="image width and height in pixels (default 512)")
     p.add_argument("--views", default="3", help="views per tile (default 3)")
     p.add_argument("--workers", default=None, help="parallel processes (default: CPU count, at most 8)")
-
-
-def parse_seeds(text: str) -> list[int]:
-    """``"A-B"`` (inclusive) or ``"N"`` → seeds; BadInput naming ``--seeds`` otherwise."""
-    from georay.errors import BadInput
-
-    parts = str(text).strip().split("-")
-    try:
-        if len(parts) == 1:
-            a = b = int(parts[0])
-        elif len(parts) == 2:
-            a, b = int(parts[0]), int(parts[1])
-        else:
-            raise ValueError
-    except ValueError:
-        raise BadInput(f"--seeds {text!r} is not a seed range: write A-B (inclusive, A <= B) or one seed") from None
-    if a < 0 or b < a:
-        raise BadInput(f"--seeds {text!r}: need 0 <= A <= B")
-    if b - a + 1 > MAX_TILES:
-        raise BadInput(f"--seeds {text!r}: {b - a + 1} tiles is more than {MAX_TILES} in one run")
-    return list(range(a, b + 1))
 
 
 class _QueueProgress:
@@ -67,8 +45,9 @@ def run(args, reporter):
     from georay.commands.synth import parse_int
     from georay.errors import BadInput
     from georay.synth.scene import check_inputs
+    from georay.synth.tiers import HELD_OUT_SEED, seed_range
 
-    seeds = parse_seeds(args.seeds)
+    seeds = seed_range(args.seeds)
     size, views = parse_int(args.size, "--size"), parse_int(args.views, "--views")
     tier = check_inputs(args.tier, seeds[0], size, views)[0].name  # fail here, not in every worker
     workers = parse_int(args.workers, "--workers") if args.workers is not None else min(os.cpu_count() or 1, 8)
@@ -125,4 +104,4 @@ def run(args, reporter):
     reporter.progress(1.0, "done")
     return {"out": str(out), "tier": tier, "n_tiles": len(seeds), "tiles": [str(dirs[s]) for s in seeds],
             "seconds": round(time.monotonic() - t0, 2),
-            "held_out": sum(1 for s in seeds if s >= 9000)}
+            "held_out": sum(1 for s in seeds if s >= HELD_OUT_SEED)}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 NAME = "train"
-HELP = "train the GeoRay network on synthetic tiles (seeds < 9000) from a JSON configuration"
+HELP = "train the GeoRay network on synthetic tiles (training seeds, below the held-out ones) from a JSON configuration"
 
 
 def add_arguments(parser) -> None:

@@ -16,23 +16,23 @@ RMS distance from it, in the DSM's CRS, for conditioning). The corrected DSM is 
 - Per point: the residual after correction and the leave-one-out error (the point predicted by
   the fit of the others; None where the others alone are rank-deficient).
 
-Points are read from GeoPackage (sqlite3 and the GeoPackage binary geometry header, OGC 12-128r18
-§2.1.3), GeoJSON or CSV (``x,y`` or ``lon,lat`` columns) in any CRS, and reprojected with pyproj.
+Points are read by :mod:`georay.evaluation.control_points` (GeoPackage, GeoJSON or CSV, any
+CRS) and reprojected with pyproj; the corrected DSM is written by :func:`georay.io.write_geotiff`.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
-import math
-import sqlite3
-import struct
-from pathlib import Path
 
 import numpy as np
 
 from georay.errors import BadInput
+from georay.evaluation.control_points import points_on_grid, read_points
+from georay.evaluation.crs import parse_crs, resolve_datum
+from georay.evaluation.reference import read_raster
+from georay.evaluation.resample import bilinear
+from georay.grid import Grid, crs_label
 
 MODES = ("auto", "scalar", "affine")
 WELL_SPREAD_RATIO = 0.1
@@ -42,26 +42,6 @@ FITS = ("robust", "least-squares")
 TUKEY_C = 4.685  # biweight tuning constant: 95 % efficiency for Gaussian residuals
 ROBUST_MIN_SIGMA_M = 0.5  # floor of the robust residual scale: a DSM's own noise at a point
 CONTROL_TAG_PREFIX = "GEORAY_CONTROL_"
-
-
-@dataclasses.dataclass
-class ControlPoints:
-    """Control points as read from a file.
-
-    Attributes:
-        ids: [N] point names (the file's id/fid/name, else the row number).
-        x, y: [N] coordinates in ``crs``.
-        h: [N] heights in metres (the height field).
-        crs: the points' CRS (anything pyproj accepts).
-        path: the file.
-    """
-
-    ids: list
-    x: np.ndarray
-    y: np.ndarray
-    h: np.ndarray
-    crs: str
-    path: Path
 
 
 @dataclasses.dataclass
@@ -124,204 +104,6 @@ class Correction:
             "crs": self.crs,
             "fit": self.fit,
         }
-
-
-# --- reading points -----------------------------------------------------------------------------
-
-def read_points(path, height_field: str, crs=None, layer: str | None = None) -> ControlPoints:
-    """Read control points from a GeoPackage, GeoJSON or CSV file.
-
-    Args:
-        path: ``.gpkg``, ``.geojson``/``.json`` or ``.csv``.
-        height_field: the attribute holding the height (metres).
-        crs: CRS of the points; overrides the file's. Defaults: the GeoPackage layer's SRS, the
-            GeoJSON ``crs`` member or WGS84 lon/lat (RFC 7946), EPSG:4326 for CSV.
-        layer: GeoPackage feature table when the file has several.
-
-    Raises:
-        BadInput: missing file, unknown format, missing height field, non-numeric heights, no point.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise BadInput(f"GCP file {path} does not exist")
-    suffix = path.suffix.lower()
-    if suffix == ".gpkg":
-        ids, x, y, h, file_crs = _read_gpkg(path, height_field, layer)
-    elif suffix in (".geojson", ".json"):
-        ids, x, y, h, file_crs = _read_geojson(path, height_field)
-    elif suffix == ".csv":
-        ids, x, y, h, file_crs = _read_csv(path, height_field, crs)
-    else:
-        raise BadInput(f"GCP file {path}: format {suffix or '(none)'} not read; use a GeoPackage, GeoJSON or CSV")
-    if not ids:
-        raise BadInput(f"GCP file {path} has no point")
-    from georay.evaluation.reference import parse_crs
-
-    use = parse_crs(crs, "--gcps-crs") if crs else parse_crs(file_crs, f"CRS of GCP file {path}")
-    return ControlPoints(ids, np.asarray(x, float), np.asarray(y, float), np.asarray(h, float), use.to_wkt(), path)
-
-
-def _height(value, path, height_field, ident) -> float:
-    try:
-        h = float(value)
-    except (TypeError, ValueError):
-        raise BadInput(f"GCP file {path}: point {ident} has height field {height_field!r} = {value!r}, not a number") from None
-    if not math.isfinite(h):
-        raise BadInput(f"GCP file {path}: point {ident} has a non-finite height {value!r}")
-    return h
-
-
-def _missing_field(path, height_field, fields) -> BadInput:
-    return BadInput(
-        f"GCP file {path} has no height field {height_field!r} (--height-field); its fields are: "
-        f"{', '.join(map(str, fields)) or '(none)'}"
-    )
-
-
-def _read_csv(path, height_field, crs):
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        reader = csv.DictReader(fh)
-        fields = [f.strip() for f in reader.fieldnames or []]
-        lower = {f.lower(): f for f in fields}
-        if height_field not in fields:
-            raise _missing_field(path, height_field, fields)
-        pairs = (("x", "y", False), ("lon", "lat", True), ("longitude", "latitude", True), ("easting", "northing", False))
-        found = next((p for p in pairs if p[0] in lower and p[1] in lower), None)
-        if found is None:
-            raise BadInput(f"GCP file {path} needs x,y or lon,lat columns; its columns are: {', '.join(fields)}")
-        xname, yname, geographic = found
-        ids, xs, ys, hs = [], [], [], []
-        id_col = next((lower[c] for c in ("id", "name", "fid") if c in lower), None)
-        for i, raw in enumerate(reader, start=1):
-            row = {k.strip(): v for k, v in raw.items() if k}
-            ident = row.get(id_col) if id_col else str(i)
-            try:
-                xs.append(float(row[lower[xname]]))
-                ys.append(float(row[lower[yname]]))
-            except (TypeError, ValueError):
-                raise BadInput(f"GCP file {path}: point {ident} has non-numeric coordinates") from None
-            hs.append(_height(row[height_field], path, height_field, ident))
-            ids.append(ident)
-    if crs is None and not geographic and xs and (np.max(np.abs(xs)) > 180 or np.max(np.abs(ys)) > 90):
-        raise BadInput(
-            f"GCP file {path}: x,y values look projected but no CRS was given; pass --gcps-crs (CSV defaults to EPSG:4326)"
-        )
-    return ids, xs, ys, hs, "EPSG:4326"
-
-
-def _read_geojson(path, height_field):
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BadInput(f"GCP file {path} is not valid JSON: {exc}") from None
-    features = doc.get("features") if doc.get("type") == "FeatureCollection" else [doc] if doc.get("type") == "Feature" else None
-    if features is None:
-        raise BadInput(f"GCP file {path} is not a GeoJSON Feature or FeatureCollection")
-    crs = "OGC:CRS84"
-    name = ((doc.get("crs") or {}).get("properties") or {}).get("name")
-    if name:
-        crs = name
-    ids, xs, ys, hs, fields = [], [], [], [], set()
-    for i, f in enumerate(features, start=1):
-        props = f.get("properties") or {}
-        fields.update(props)
-        geom = f.get("geometry") or {}
-        coords = geom.get("coordinates")
-        if geom.get("type") == "MultiPoint" and coords and len(coords) == 1:
-            coords = coords[0]
-        elif geom.get("type") != "Point":
-            raise BadInput(f"GCP file {path}: feature {i} is a {geom.get('type')}, not a Point")
-        ident = f.get("id", props.get("id", props.get("name", str(i))))
-        if height_field not in props:
-            raise _missing_field(path, height_field, sorted(fields | set(props)))
-        xs.append(float(coords[0]))
-        ys.append(float(coords[1]))
-        hs.append(_height(props[height_field], path, height_field, ident))
-        ids.append(str(ident))
-    return ids, xs, ys, hs, crs
-
-
-def _read_gpkg(path, height_field, layer):
-    try:
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-        try:
-            tables = con.execute(
-                "SELECT c.table_name, g.column_name, g.srs_id FROM gpkg_contents c "
-                "JOIN gpkg_geometry_columns g ON g.table_name = c.table_name WHERE c.data_type = 'features'"
-            ).fetchall()
-            if not tables:
-                raise BadInput(f"GCP file {path} has no feature table")
-            if layer is not None:
-                tables = [t for t in tables if t[0] == layer]
-                if not tables:
-                    raise BadInput(f"GCP file {path} has no layer {layer!r}")
-            elif len(tables) > 1:
-                raise BadInput(f"GCP file {path} has several layers ({', '.join(t[0] for t in tables)}): choose one with --gcps-layer")
-            table, geom_col, srs_id = tables[0]
-            srs = con.execute(
-                "SELECT organization, organization_coordsys_id, definition FROM gpkg_spatial_ref_sys WHERE srs_id = ?",
-                (srs_id,),
-            ).fetchone()
-            columns = [r[1] for r in con.execute(f'PRAGMA table_info("{table}")')]
-            if height_field not in columns:
-                raise _missing_field(path, height_field, [c for c in columns if c != geom_col])
-            pk = next((r[1] for r in con.execute(f'PRAGMA table_info("{table}")') if r[5]), None)
-            id_expr = f'"{pk}"' if pk else "rowid"
-            rows = con.execute(f'SELECT {id_expr}, "{geom_col}", "{height_field}" FROM "{table}"').fetchall()
-        finally:
-            con.close()
-    except sqlite3.DatabaseError as exc:
-        raise BadInput(f"GCP file {path} is not a GeoPackage: {exc}") from None
-    if srs is None:
-        raise BadInput(f"GCP file {path}: layer {table} refers to srs_id {srs_id}, which it does not define")
-    org, code, definition = srs
-    if org and str(org).upper() == "EPSG" and code and code > 0:
-        crs = f"EPSG:{code}"
-    elif definition and definition.strip().lower() != "undefined":
-        crs = definition
-    else:
-        raise BadInput(f"GCP file {path}: layer {table} has an undefined CRS; give --gcps-crs")
-    ids, xs, ys, hs = [], [], [], []
-    for ident, blob, value in rows:
-        if blob is None:
-            continue
-        x, y = gpkg_point(bytes(blob), f"GCP file {path}, feature {ident}")
-        ids.append(str(ident))
-        xs.append(x)
-        ys.append(y)
-        hs.append(_height(value, path, height_field, ident))
-    return ids, xs, ys, hs, crs
-
-
-_ENVELOPE_DOUBLES = {0: 0, 1: 4, 2: 6, 3: 6, 4: 8}
-
-
-def gpkg_point(blob: bytes, what: str) -> tuple[float, float]:
-    """(x, y) of a point in GeoPackage binary geometry (header ``GP``, then ISO WKB).
-
-    Header: magic ``GP``, version, flags (bit 0: byte order of the header; bits 1–3: envelope
-    kind, 0/1/2/3/4 → 0/4/6/6/8 doubles; bit 4: empty geometry), int32 srs_id, envelope.
-    The WKB type may be Point (1), Point Z/M/ZM (1001/2001/3001) or its EWKB flag form.
-    """
-    if len(blob) < 8 or blob[:2] != b"GP":
-        raise BadInput(f"{what}: geometry is not GeoPackage binary (no 'GP' magic)")
-    flags = blob[3]
-    env = (flags >> 1) & 0b111
-    if env not in _ENVELOPE_DOUBLES:
-        raise BadInput(f"{what}: geometry header has an invalid envelope code {env}")
-    if (flags >> 4) & 1:
-        raise BadInput(f"{what}: empty geometry")
-    off = 8 + 8 * _ENVELOPE_DOUBLES[env]
-    wkb = blob[off:]
-    if len(wkb) < 21:
-        raise BadInput(f"{what}: truncated WKB point")
-    order = "<" if wkb[0] == 1 else ">"
-    (gtype,) = struct.unpack(order + "I", wkb[1:5])
-    base = (gtype & 0x0FFFFFFF) % 1000
-    if base != 1:
-        raise BadInput(f"{what}: geometry type {gtype} is not a Point")
-    x, y = struct.unpack(order + "dd", wkb[5:21])
-    return x, y
 
 
 # --- the fit ------------------------------------------------------------------------------------
@@ -452,14 +234,12 @@ def leave_one_out(x, y, d, mode, crs, fit: str = "least-squares") -> list:
     return out
 
 
-def sample_dsm(dsm: np.ndarray, grid, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, list]:
+def sample_dsm(dsm: np.ndarray, grid: Grid, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, list]:
     """DSM heights at CRS points: bilinear where the 2×2 neighbours are valid, else the containing cell.
 
     Returns:
         ([N] metres, NaN where unusable; [N] status ``"ok"``, ``"off the DSM"`` or ``"on nodata"``).
     """
-    from georay.evaluation.score import bilinear
-
     row, col = grid.rowcol(x, y)
     values = bilinear(dsm, row, col)
     r = np.floor(row + 0.5).astype(int)
@@ -503,12 +283,6 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     Raises:
         BadInput: unusable files, no usable point, or a rank-deficient design; nothing is written.
     """
-    import rasterio
-
-    from georay.camera.geodesy import convert_heights, transform_xy
-    from georay.evaluation.reference import crs_label, read_raster, resolve_datum
-    from georay.io import atomic_output
-
     log = log or (lambda message, level="info": None)
     if mode not in MODES:
         raise BadInput(f"--mode {mode!r} is not one of {', '.join(MODES)}")
@@ -517,19 +291,10 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     dsm = read_raster(dsm_path, "DSM")
     dsm_datum, datum_source = resolve_datum(None, dsm.tags, dsm.grid.crs, f"DSM {dsm_path}")
     points = read_points(gcps_path, height_field, gcps_crs, layer)
-    px, py = transform_xy(points.x, points.y, points.crs, dsm.grid.crs.to_wkt())
-    px, py = np.atleast_1d(px), np.atleast_1d(py)
-    h = points.h
-    src_datum = gcps_datum or dsm_datum
-    if src_datum != dsm_datum:
-        lon, lat = transform_xy(points.x, points.y, points.crs, "EPSG:4326")
-        h = convert_heights(lon, lat, h, src_datum, dsm_datum)
+    px, py, h, src_datum = points_on_grid(points, dsm.grid, gcps_datum, dsm_datum)
     values, status = sample_dsm(dsm.data, dsm.grid, px, py)
     used = np.array([s == "ok" for s in status])
-    left_out = [{"id": points.ids[i], "x": float(px[i]), "y": float(py[i]), "reason": status[i]}
-                for i in range(len(status)) if not used[i]]
-    for p in left_out:
-        log(f"control point {p['id']} left out: {p['reason']} ({p['x']:.2f}, {p['y']:.2f})", "warning")
+    left_out = _left_out(points.ids, px, py, status, log)
     if not used.any():
         raise BadInput(f"none of the {len(status)} points of {gcps_path} is usable (off the DSM or on nodata): "
                        "add points inside the DSM's valid area or check --gcps-crs")
@@ -541,24 +306,14 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     loo = leave_one_out(x, y, d, chosen, label, fit)
     ids = [points.ids[i] for i in np.nonzero(used)[0]]
     weight = np.asarray(correction.weights) if correction.weights else np.ones(len(ids))
-    table = [
-        {"id": ids[j], "x": float(x[j]), "y": float(y[j]), "height_m": float(h[used][j]), "dsm_m": float(values[used][j]),
-         "before_m": float(d[j]), "residual_m": float(residual[j]), "loo_m": loo[j], "weight": float(weight[j]),
-         "rejected": bool(weight[j] == 0.0)}
-        for j in range(len(ids))
-    ]
-    rejected = [row["id"] for row in table if row["rejected"]]
-    for row in table:
-        if row["rejected"]:
-            log(f"control point {row['id']} rejected as a blunder: {row['residual_m']:+.2f} m from the fitted "
-                "correction (check its height, or the DSM there)", "warning")
+    table = _point_table(ids, x, y, h[used], values[used], d, residual, loo, weight, log)
     inlier = weight > 0
     loo_defined = [v for v in loo if v is not None]
     report = {
         "dsm": str(dsm_path),
         "gcps": str(gcps_path),
         "height_field": height_field,
-        "gcps_crs": crs_label(rasterio.crs.CRS.from_wkt(points.crs)),
+        "gcps_crs": crs_label(parse_crs(points.crs, "CRS of the control points")),
         "vertical_datum": {"dsm": dsm_datum, "dsm_source": datum_source, "gcps": src_datum},
         "mode_requested": mode,
         "mode": chosen,
@@ -568,41 +323,76 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         "fit": fit,
         "points": table,
         "left_out": left_out,
-        "rejected": rejected,
+        "rejected": [row["id"] for row in table if row["rejected"]],
         "rms_before_m": float(np.sqrt(np.mean(d**2))),
         "rms_residual_m": float(np.sqrt(np.mean(residual[inlier] ** 2))),
         "loo_rms_m": float(np.sqrt(np.mean(np.square(loo_defined)))) if loo_defined else None,
         "output": str(out_path),
     }
+    k = str(int(used.sum()))
+    _write_corrected(dsm_path, out_path, dsm.grid, correction, {
+        f"{CONTROL_TAG_PREFIX}POINTS": k, "CONTROL_BUDGET_K": k,
+        f"{CONTROL_TAG_PREFIX}SOURCE": str(gcps_path), f"{CONTROL_TAG_PREFIX}DATUM": dsm_datum,
+    })
+    return report
+
+
+def _left_out(ids: list, px: np.ndarray, py: np.ndarray, status: list, log) -> list[dict]:
+    """The points :func:`sample_dsm` could not use, each logged as a warning."""
+    left_out = [{"id": ids[i], "x": float(px[i]), "y": float(py[i]), "reason": status[i]}
+                for i in range(len(status)) if status[i] != "ok"]
+    for p in left_out:
+        log(f"control point {p['id']} left out: {p['reason']} ({p['x']:.2f}, {p['y']:.2f})", "warning")
+    return left_out
+
+
+def _point_table(ids, x, y, h, values, d, residual, loo, weight, log) -> list[dict]:
+    """One row per used point (metres: height, DSM there, before, residual, leave-one-out); blunders logged.
+
+    Args:
+        ids: [N] point names; x, y: [N] DSM CRS; h, values, d, residual: [N] metres;
+        loo: [N] metres or None; weight: [N] robust weights (0 for a rejected blunder).
+    """
+    table = [
+        {"id": ids[j], "x": float(x[j]), "y": float(y[j]), "height_m": float(h[j]), "dsm_m": float(values[j]),
+         "before_m": float(d[j]), "residual_m": float(residual[j]), "loo_m": loo[j], "weight": float(weight[j]),
+         "rejected": bool(weight[j] == 0.0)}
+        for j in range(len(ids))
+    ]
+    for row in table:
+        if row["rejected"]:
+            log(f"control point {row['id']} rejected as a blunder: {row['residual_m']:+.2f} m from the fitted "
+                "correction (check its height, or the DSM there)", "warning")
+    return table
+
+
+def _write_corrected(dsm_path, out_path, grid: Grid, correction: Correction, tags: dict) -> None:
+    """Write the DSM at ``dsm_path`` with ``correction`` added to every valid pixel of band 1, atomically.
+
+    The output keeps the input's profile (dtype, nodata, tiling, compression), its other bands,
+    band descriptions, units and tags; ``tags`` and the correction's tags are added.
+    """
+    import rasterio
+
+    from georay.io import write_geotiff
 
     with rasterio.open(dsm_path) as src:
         raw = src.read()
         profile = src.profile.copy()
         descriptions = src.descriptions
         units = src.units
-        tags = src.tags()
+        all_tags = src.tags()
         band_tags = [src.tags(i + 1) for i in range(src.count)]
         valid = src.read_masks(1) > 0
     band = raw[0].astype(np.float64)
     ok = valid & np.isfinite(band)
     rows, cols = np.nonzero(ok)
-    gx, gy = dsm.grid.xy(rows, cols)
+    gx, gy = grid.xy(rows, cols)
     band[rows, cols] += correction(gx, gy)
     out = raw.copy()
     dtype = np.dtype(profile["dtype"])
     out[0][ok] = np.round(band[ok]).astype(dtype) if dtype.kind in "iu" else band[ok].astype(dtype)
-    tags.update(correction.tags())
-    tags.update({f"{CONTROL_TAG_PREFIX}POINTS": str(int(used.sum())), "CONTROL_BUDGET_K": str(int(used.sum())),
-                 f"{CONTROL_TAG_PREFIX}SOURCE": str(gcps_path), f"{CONTROL_TAG_PREFIX}DATUM": dsm_datum})
-    with atomic_output(out_path) as tmp:
-        with rasterio.open(tmp, "w", **profile) as dst:
-            dst.write(out)
-            dst.update_tags(**tags)
-            for i in range(dst.count):
-                if descriptions[i]:
-                    dst.set_band_description(i + 1, descriptions[i])
-                if units[i]:
-                    dst.set_band_unit(i + 1, units[i])
-                if band_tags[i]:
-                    dst.update_tags(i + 1, **band_tags[i])
-    return report
+    all_tags.update(correction.tags())
+    all_tags.update(tags)
+    write_geotiff(out_path, out, profile["crs"], profile["transform"], nodata=profile.get("nodata"), tags=all_tags,
+                  band_descriptions=descriptions, units=units, band_tags=band_tags, overviews=False, profile=profile)

@@ -1,4 +1,4 @@
-"""Helpers of the evaluation protocol (SatGauge control budgets) shared by the scripts.
+"""Helpers of the evaluation protocol (SatGauge tiles, control budgets) shared by the evaluation commands.
 
 Control points for a budget k are taken from the reference (truth) DSM the way an analyst picks
 them: spread over the area (one per cell of a ⌈k / ⌈√k⌉⌉ × ⌈√k⌉ layout over its central 80 %) and on
@@ -12,25 +12,6 @@ import csv
 from pathlib import Path
 
 import numpy as np
-
-
-def seed_range(text: str, held_out: bool) -> list[int]:
-    """Seeds of ``A-B`` (or ``A``): all held out (≥ 9000) for evaluation, all below for training-side use.
-
-    Raises:
-        BadInput: a seed on the wrong side of ``georay.synth.tiers.HELD_OUT_SEED``.
-    """
-    from georay.errors import BadInput
-    from georay.synth.tiers import HELD_OUT_SEED
-
-    a, _, b = text.partition("-")
-    seeds = list(range(int(a), int(b or a) + 1))
-    if held_out and min(seeds) < HELD_OUT_SEED:
-        raise BadInput(f"evaluation uses held-out seeds only (>= {HELD_OUT_SEED}); got {text}")
-    if not held_out and max(seeds) >= HELD_OUT_SEED:
-        raise BadInput(f"seeds >= {HELD_OUT_SEED} are held out for evaluation and never used to fit or choose; "
-                       f"got {text}")
-    return seeds
 
 
 def synthetic_tile(tile, tier: str, seed: int, size: int) -> Path:
@@ -63,6 +44,20 @@ def reconstruct_once(tile, rec, **job) -> tuple[Path, Path, dict | None]:
     views = sorted(str(p) for p in Path(tile).glob("view_*.tif"))
     info = reconstruct(ReconstructJob(images=views, out_dsm=str(dsm), out_sigma=str(sig), **job), Reporter("quiet"))
     return dsm, sig, info
+
+
+def raw_sigma_reconstruction(tiles, tier: str, seed: int, size: int, model) -> tuple[Path, Path, Path]:
+    """A calibration or validation tile reconstructed by ``model`` with its raw σ (no calibration).
+
+    The tile is made once in ``tiles/<tier>_<seed>``; the reconstruction is cached per model in
+    ``tiles/rec/<model file stem>/<tier>_<seed>``, so ``georay calibrate`` and ``georay
+    compare-models`` on the same folder share it. Returns (truth, DSM, σ) paths.
+    """
+    tile = Path(tiles) / f"{tier}_{seed}"
+    truth = synthetic_tile(tile, tier, seed, size)
+    dsm, sig, _ = reconstruct_once(tile, Path(tiles) / "rec" / Path(model).stem / tile.name, model=model,
+                                   calibrate_sigma=False)
+    return truth, dsm, sig
 
 
 def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]:

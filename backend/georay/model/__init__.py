@@ -15,7 +15,8 @@ Inference on one reference window (what ``georay reconstruct`` calls)::
 - ``model.stride`` s: output pixel (i, j) is the reference pixel (cols[i, j], rows[i, j]), the centre
   of an s × s block; heights are float64 metres above the ellipsoid, σ metres (1σ);
 - source windows should cover every ray of the reference window through the bracket
-  (:func:`source_window_for` gives one of a chosen size); rays outside a source window are masked.
+  (:func:`georay.camera.windows.source_window` gives one, of a chosen size if need be); rays
+  outside a source window are masked.
 
 Training uses ``GeoRayModel.forward(batch)`` on batches of :func:`make_batch` (keys
 :data:`BATCH_KEYS`) and :mod:`georay.training.train`. Importing this package imports torch; the CLI
@@ -25,10 +26,9 @@ imports it late.
 from georay.model.checkpoint import load_model, resolve_device, save_model
 from georay.model.config import BackboneConfig, ModelConfig, MonoConfig
 from georay.model.network import BATCH_KEYS, GeoRayModel, collate, make_batch
-from georay.model.rays import Bracket, RayGeometry, Window, compute_ray_geometry, source_window_for
+from georay.model.rays import Bracket, RayGeometry, Window, compute_ray_geometry
 
 __all__ = [
     "BATCH_KEYS", "BackboneConfig", "Bracket", "GeoRayModel", "ModelConfig", "MonoConfig", "RayGeometry",
     "Window", "collate", "compute_ray_geometry", "load_model", "make_batch", "resolve_device", "save_model",
-    "source_window_for",
 ]

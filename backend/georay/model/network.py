@@ -7,7 +7,8 @@ RPC's height offset and the bracket by δ therefore moves ``height_m`` by δ for
 (seed Sec. III-D), and float32 never has to hold a height of thousands of metres.
 
 Shapes: B batch, S = N − 1 source views, K hypotheses, C feature channels, D token width,
-(H, W) reference crop, (Hs, Ws) source crops, (Ho, Wo) = (H, W) / stride output grid.
+(H, W) reference crop, (Hs, Ws) source crops, (Ho, Wo) = (H, W) / stride output grid. The heads
+(score, relief, monocular, datum) are in :mod:`georay.model.heads`.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from georay.model.backbones import DepthAnythingPrior, ResBlock, build_backbone, standardise_image
+from georay.model.backbones import DepthAnythingPrior, build_backbone, standardise_image
 from georay.model.config import ModelConfig, parse_fusion
+from georay.model.heads import DatumHead, MonoBranch, RayTransformer, ReliefHead
 from georay.model.rays import Bracket, RayGeometry, Window, compute_ray_geometry
 
 #: Keys of a model batch (see :func:`make_batch`).
@@ -182,131 +184,6 @@ class CrossViewAggregator(nn.Module):
         shared = torch.stack([t, torch.log(st / gsd), torch.log(gsd), vis], dim=1)  # [B, 4, K, Ho, Wo]
         tokens = acc / n.clamp_min(1.0) + self.geo(shared)  # [B, D, K, Ho, Wo]
         return tokens.transpose(1, 2).contiguous(), vis
-
-
-class RayTransformer(nn.Module):
-    """Attention over the K hypotheses of each ray and the score head (seed Eq. dist).
-
-    A residual 3×3 convolution first gives each hypothesis slice spatial context; a pre-norm
-    Transformer encoder then attends along K; a linear score head gives logits, and
-    π_k = softmax_k(logits).
-    """
-
-    INFER_RAYS = 256  # rays per encoder call without gradients
-
-    def __init__(self, dim: int, layers: int, heads: int):
-        super().__init__()
-        self.context = ResBlock(dim, dim)
-        layer = nn.TransformerEncoderLayer(dim, heads, dim_feedforward=2 * dim, dropout=0.0,
-                                           batch_first=True, norm_first=True, activation="gelu")
-        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
-        self.score = nn.Linear(dim, 1)
-
-    def forward(self, tokens: torch.Tensor):
-        """tokens [B, K, D, Ho, Wo] → (logits [B, K, Ho, Wo], features [B, K, D, Ho, Wo])."""
-        b, k, d, ho, wo = tokens.shape
-        x = self.context(tokens.reshape(b * k, d, ho, wo)).view(b, k, d, ho, wo)
-        seq = x.permute(0, 3, 4, 1, 2).reshape(b * ho * wo, k, d)
-        if torch.is_grad_enabled():
-            seq = self.encoder(seq)
-        else:  # inference: rays in cache-sized batches are ~3x faster on a CPU, and the same numbers
-            seq = torch.cat([self.encoder(part) for part in seq.split(self.INFER_RAYS)])
-        logits = self.score(seq)[..., 0].view(b, ho, wo, k).permute(0, 3, 1, 2)
-        feats = seq.view(b, ho, wo, k, d).permute(0, 3, 4, 1, 2)
-        return logits, feats
-
-
-class SmallUNet(nn.Module):
-    """Two-level UNet: [B, c_in, H, W] → [B, c_out, H, W] (any H, W); last layer starts at zero."""
-
-    def __init__(self, c_in: int, width: int, c_out: int):
-        super().__init__()
-        self.enc = ResBlock(c_in, width)
-        self.down = ResBlock(width, 2 * width, stride=2)
-        self.mid = ResBlock(2 * width, 2 * width)
-        self.dec = ResBlock(3 * width, width)
-        self.out = nn.Conv2d(width, c_out, 3, 1, 1)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
-
-    def forward(self, x):
-        e = self.enc(x)
-        m = self.mid(self.down(e))
-        u = F.interpolate(m, size=e.shape[-2:], mode="bilinear", align_corners=False)
-        return self.out(self.dec(torch.cat([e, u], dim=1)))
-
-
-class ReliefHead(nn.Module):
-    """Refines the soft-argmin height and predicts σ_mv (DESIGN.md §4.3).
-
-    Inputs, all in units of the bracket: soft-argmin offset / half-width, entropy and spread of
-    π, visible fraction, the π-weighted ray feature and the reference features. Output: a
-    residual in hypothesis steps and σ_mv = step·softplus(·) + 0.01 m.
-    """
-
-    def __init__(self, dim: int, channels: int, width: int):
-        super().__init__()
-        self.unet = SmallUNet(dim + channels + 4, width, 2)
-
-    def forward(self, inputs: torch.Tensor, step: torch.Tensor):
-        out = self.unet(inputs)
-        step = step[:, None, None]
-        return step * out[:, 0], step * F.softplus(out[:, 1] + 1.0) + 0.01
-
-
-class MonoBranch(nn.Module):
-    """Monocular relief of the reference image (DESIGN.md §4.4).
-
-    A small UNet on the reference features (and, with a pretrained prior, the prior's relative
-    inverse depth as a starting relief) gives a relief map r; it is standardised within the tile,
-    r̃ = (r − med r) / mean|r − med r|, and multiplied by a learned metric scale s (metres, from
-    pooled features and the GSD): H_mono = s·r̃ (median exactly 0), σ_mono = s·softplus(·) + 0.05 m.
-    Nothing here sees the RPCs, so the monocular relief is unchanged by a vertical shift.
-    """
-
-    def __init__(self, channels: int, width: int, prior: nn.Module | None):
-        super().__init__()
-        self.prior = prior
-        self.unet = SmallUNet(channels + 1 + (1 if prior is not None else 0), width, 2)
-        self.scale = nn.Sequential(nn.Linear(channels + 1, 32), nn.GELU(), nn.Linear(32, 1))
-        nn.init.constant_(self.scale[2].bias, 2.0)
-
-    def forward(self, ref_feat, ref_std, gsd_ref):
-        ho, wo = ref_feat.shape[-2:]
-        img = F.adaptive_avg_pool2d(ref_std, (ho, wo))
-        parts = [ref_feat, img]
-        base = 0.0
-        if self.prior is not None:
-            p = F.adaptive_avg_pool2d(self.prior(ref_std), (ho, wo))
-            pm = p.flatten(1).median(1).values[:, None, None, None]
-            p = (p - pm) / ((p - pm).abs().mean((1, 2, 3), keepdim=True) + 1e-6)
-            parts.append(p)
-            base = p[:, 0]
-        out = self.unet(torch.cat(parts, dim=1))
-        r = base + out[:, 0]
-        med = r.flatten(1).median(1).values[:, None, None]
-        r_std = (r - med) / ((r - med).abs().mean((1, 2), keepdim=True) + 1e-3)
-        pooled = torch.cat([ref_feat.mean((2, 3)), torch.log(gsd_ref)[:, None]], dim=1)
-        s = F.softplus(self.scale(pooled))[:, :, None]  # [B, 1, 1] metres
-        return s * r_std, s * F.softplus(out[:, 1]) + 0.05, r_std, s[:, 0, 0]
-
-
-class DatumHead(nn.Module):
-    """Datum level (seed Eqs. datumhead, datumlevel).
-
-    Δd = sg[med(H_mv) − med(H_mono)] + r_ψ(z_inv) and d = med(H_mono) + Δd, with z_inv a pooled
-    shift-invariant ray summary (π-weighted ray features, entropy, peak, spread and visibility,
-    averaged over valid pixels) and r_ψ a small MLP whose output is in hypothesis steps.
-    """
-
-    def __init__(self, summary_dim: int):
-        super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(summary_dim, 32), nn.GELU(), nn.Linear(32, 1))
-        nn.init.zeros_(self.mlp[2].weight)
-        nn.init.zeros_(self.mlp[2].bias)
-
-    def forward(self, z_inv, step):
-        return self.mlp(z_inv)[:, 0] * step
 
 
 def fuse(mode: str, w_fixed: float | None, d, h_mv_c, s_mv, h_mono_c, s_mono, mv_valid):

@@ -230,24 +230,3 @@ def compute_ray_geometry(
         offsets_m=bracket.offsets_m(k), step_m=bracket.step_m(k), h_centre_m=h_c,
         ref_cols=cols, ref_rows=rows,
     )
-
-
-def source_window_for(ref_rpc: RPCModel, src_rpc: RPCModel, ref_window, bracket: Bracket,
-                      size: tuple[int, int]) -> Window:
-    """A source window of ``size`` = (width, height) px centred on the reference window's rays.
-
-    The reference window's corners and centre are traced through the bracket's ends; the source
-    window is centred on the middle of their projected bounding box (rays outside it are
-    masked, not wrong).
-    """
-    w = Window.of(ref_window)
-    cols = np.array([w.col0, w.col0 + w.width, w.col0, w.col0 + w.width, w.col0 + 0.5 * w.width], float)
-    rows = np.array([w.row0, w.row0, w.row0 + w.height, w.row0 + w.height, w.row0 + 0.5 * w.height], float)
-    hs = np.array([bracket.lo_m, bracket.hi_m])[:, None] + 0 * cols
-    lon, lat = ref_rpc.localize(cols + 0 * hs, rows + 0 * hs, hs)
-    qc, qr = src_rpc.project(lon, lat, hs)
-    if not (np.all(np.isfinite(qc)) and np.all(np.isfinite(qr))):
-        raise BadInput("the reference window's rays could not be traced into a source view")
-    mc = 0.5 * (np.min(qc) + np.max(qc))
-    mr = 0.5 * (np.min(qr) + np.max(qr))
-    return Window(int(math.floor(mc - 0.5 * size[0])), int(math.floor(mr - 0.5 * size[1])), int(size[0]), int(size[1]))

@@ -1,5 +1,12 @@
-"""Reconstruct: RPC views → DSM and σ on a UTM grid (``georay reconstruct``)."""
+"""Reconstruct: RPC views → DSM and σ on a UTM grid (``georay reconstruct``).
 
-from georay.reconstruct.pipeline import ReconstructJob, reconstruct
+One job per module: :mod:`.job` (the spec and its defaults), :mod:`.pipeline` (the steps),
+:mod:`.plan` (windows), :mod:`.pointing`, :mod:`.estimators`, :mod:`.worker` (one window),
+:mod:`.scheduler` (in-process or Dask), :mod:`.writer` (the GeoTIFFs), :mod:`.matching` and
+:mod:`.rasterize` (their numerics).
+"""
+
+from georay.reconstruct.job import ReconstructJob
+from georay.reconstruct.pipeline import reconstruct
 
 __all__ = ["ReconstructJob", "reconstruct"]

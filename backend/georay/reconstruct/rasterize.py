@@ -9,67 +9,9 @@ GDAL's inverse-distance fill within a small radius, larger gaps (occlusions) sta
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from georay.camera.rpc import RPCModel
-from georay.errors import BadInput
-
-
-@dataclass(frozen=True)
-class Grid:
-    """A north-up UTM grid: EPSG code, origin (west, north) in metres, cell size, shape."""
-
-    epsg: int
-    west_m: float
-    north_m: float
-    resolution_m: float
-    width: int
-    height: int
-
-    @property
-    def transform(self):
-        from rasterio.transform import from_origin
-
-        return from_origin(self.west_m, self.north_m, self.resolution_m, self.resolution_m)
-
-    @property
-    def crs(self):
-        from rasterio.crs import CRS
-
-        return CRS.from_epsg(self.epsg)
-
-    def cell_of(self, x, y):
-        """(row, col) integer cell indices of UTM points (may fall outside the grid)."""
-        col = np.floor((np.asarray(x) - self.west_m) / self.resolution_m).astype(np.int64)
-        row = np.floor((self.north_m - np.asarray(y)) / self.resolution_m).astype(np.int64)
-        return row, col
-
-    def centres(self):
-        """[H, W] UTM x and y of the cell centres."""
-        x = self.west_m + (np.arange(self.width) + 0.5) * self.resolution_m
-        y = self.north_m - (np.arange(self.height) + 0.5) * self.resolution_m
-        return np.meshgrid(x, y)
-
-    def to_dict(self) -> dict:
-        return {"epsg": self.epsg, "west_m": self.west_m, "north_m": self.north_m,
-                "resolution_m": self.resolution_m, "width": self.width, "height": self.height}
-
-
-def grid_for_bounds(epsg: int, xmin: float, ymin: float, xmax: float, ymax: float, resolution_m: float) -> Grid:
-    """The grid of cells of ``resolution_m`` covering a UTM box, snapped to multiples of the cell size."""
-    if not resolution_m > 0:
-        raise BadInput(f"--resolution {resolution_m}: the output cell size must be a positive number of metres")
-    west = np.floor(xmin / resolution_m) * resolution_m
-    north = np.ceil(ymax / resolution_m) * resolution_m
-    width = int(np.ceil((xmax - west) / resolution_m))
-    height = int(np.ceil((north - ymin) / resolution_m))
-    if width <= 0 or height <= 0:
-        raise BadInput("the area of interest is empty")
-    if width * height > 50_000 ** 2:
-        raise BadInput(f"output grid of {width} x {height} cells is too large: choose a coarser --resolution")
-    return Grid(int(epsg), float(west), float(north), float(resolution_m), width, height)
+from georay.grid import Grid
 
 
 def splat_points(grid: Grid, x, y, z, s):
@@ -130,39 +72,3 @@ def _local_spread(a: np.ndarray) -> np.ndarray:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             return 0.5 * (np.nanmax(win, axis=(-1, -2)) - np.nanmin(win, axis=(-1, -2)))
-
-
-def rasterize_reference_heights(ref: RPCModel, grid: Grid, col0: int, row0: int, height_m: np.ndarray,
-                                sigma_m: np.ndarray, supersample: int = 2, fill_px: float = 3.0):
-    """Cut every reference pixel's ray at its height and grid the points.
-
-    Args:
-        ref: reference-view RPC (full-image pixel coordinates).
-        grid: output UTM grid.
-        col0, row0: top-left pixel of the height window in the reference image.
-        height_m, sigma_m: [h, w] heights (metres above the ellipsoid) and σ per reference pixel,
-            NaN where not predicted.
-        supersample: rays per pixel side; each sub-ray takes its pixel's height (nearest), so
-            heights are never blended across a discontinuity.
-        fill_px: largest sampling gap (cells) to fill.
-
-    Returns:
-        (dsm, sigma) float32 [grid.height, grid.width], NaN where undefined.
-    """
-    from georay.camera.geodesy import lonlat_to_utm
-
-    h, w = height_m.shape
-    s = int(supersample)
-    offs = (np.arange(s) + 0.5) / s
-    cc = (col0 + np.arange(w)[:, None] + offs[None, :]).reshape(-1)
-    rr = (row0 + np.arange(h)[:, None] + offs[None, :]).reshape(-1)
-    C, R = np.meshgrid(cc, rr)
-    H = np.repeat(np.repeat(height_m, s, axis=0), s, axis=1)
-    S = np.repeat(np.repeat(sigma_m, s, axis=0), s, axis=1)
-    ok = np.isfinite(H) & np.isfinite(S)
-    lon, lat = ref.localize(C[ok], R[ok], H[ok])
-    x, y = lonlat_to_utm(lon, lat, grid.epsg)
-    dsm, sig = splat_points(grid, x, y, H[ok], S[ok])
-    if fill_px > 0:
-        dsm, sig = fill_small_gaps(dsm, sig, fill_px)
-    return dsm, sig

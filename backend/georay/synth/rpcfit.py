@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from georay.camera.rpc import PIXEL_CENTRE, ImageBias, RPCModel, _monomials
+from georay.camera.rpc import PIXEL_CENTRE, ImageBias, RPCModel
+from georay.camera.rpc_polynomial import monomials as _monomials
 from georay.synth._threads import single_threaded_blas
 from georay.synth.sensor import PushbroomCamera
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import os
-import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,11 +28,12 @@ import numpy as np
 from georay.camera.geodesy import lonlat_to_utm, utm_epsg, utm_to_lonlat
 from georay.camera.rpc import ImageBias, RPCModel, disparity_rate
 from georay.errors import BadInput
-from georay.io import NODATA, atomic_output, write_geotiff
+from georay.grid import Grid
+from georay.io import NODATA, write_geotiff
 from georay.synth._threads import single_threaded_blas
+from georay.synth.raycast import HeightField
 from georay.synth.render import (
-    Grid,
-    HeightField,
+    Radiometry,
     ShadingMaps,
     draw_radiometry,
     fine_texture,
@@ -45,7 +46,8 @@ from georay.synth.render import (
 from georay.synth.rpcfit import MAX_FIT_ERROR_PX, fit_rpc
 from georay.synth.sensor import PushbroomCamera, convergence_deg, geodetic_to_ecef
 from georay.synth.terrain import CLASS_NAMES, generate_surface
-from georay.synth.tiers import HELD_OUT_SEED, TIERS, Tier, check_seed, get_tier
+from georay.synth.tiers import HELD_OUT_SEED, TIERS, Region, Tier, check_seed, get_tier
+from georay.synth.tile_writers import write_json, write_truth_view, write_view
 from georay.synth.viewing import plan_views
 
 FORMAT = "georay-synth/1"
@@ -124,7 +126,7 @@ def _grid_for(plans, epsg: int, cx: float, cy: float, cell: float, h_band) -> Gr
     half_x = max(cx - xs.min(), xs.max() - cx) + _MARGIN_M
     half_y = max(cy - ys.min(), ys.max() - cy) + _MARGIN_M
     nx, ny = 2 * int(np.ceil(half_x / cell)), 2 * int(np.ceil(half_y / cell))
-    return Grid(cx - nx / 2 * cell, cy + ny / 2 * cell, cell, nx, ny, epsg)
+    return Grid.north_up(epsg, cx - nx / 2 * cell, cy + ny / 2 * cell, cell, nx, ny)
 
 
 def _grid_azimuth(lon: float, lat: float, epsg: int, azimuth_deg: float) -> float:
@@ -133,39 +135,6 @@ def _grid_azimuth(lon: float, lat: float, epsg: int, azimuth_deg: float) -> floa
     x1, y1 = lonlat_to_utm(lon, lat + 1e-3, epsg)
     convergence = np.degrees(np.arctan2(float(x1 - x0), float(y1 - y0)))
     return float((azimuth_deg - convergence) % 360.0)
-
-
-def _write_view(path: Path, image: np.ndarray, rpc: RPCModel) -> None:
-    import rasterio
-    from rasterio.errors import NotGeoreferencedWarning
-
-    h, w = image.shape
-    profile = dict(driver="GTiff", width=w, height=h, count=1, dtype="uint16", compress="deflate",
-                   predictor=2)
-    if w >= 256 and h >= 256:
-        profile.update(tiled=True, blockxsize=256, blockysize=256)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        with atomic_output(path) as tmp:
-            with rasterio.open(tmp, "w", **profile) as dst:
-                dst.write(image, 1)
-                dst.update_tags(ns="RPC", **rpc.to_gdal_dict())
-                dst.set_band_description(1, "panchromatic counts (12-bit)")
-
-
-def _write_truth_view(path: Path, truth: np.ndarray) -> None:
-    from rasterio.errors import NotGeoreferencedWarning
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        write_geotiff(path, truth.astype(np.float32), crs=None, transform=None, nodata=NODATA,
-                      overviews=False, units="metre",
-                      band_descriptions=["truth-frame height of the first surface hit (m above WGS84 ellipsoid)"])
-
-
-def _write_json(path: Path, obj: dict) -> None:
-    with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n", encoding="utf-8")
 
 
 def make_scene(tier: str, seed: int, size_px: int, n_views: int, out_dir, bias_px: float | None = None,
@@ -199,11 +168,84 @@ def make_scene(tier: str, seed: int, size_px: int, n_views: int, out_dir, bias_p
         return _make(tier, seed, size_px, n_views, out, bias_px, datum_offset_m, progress, markers)
 
 
+@dataclass
+class _Site:
+    """Where a tile lies and how it is seen: the scene centre on a cell corner, views, height band, grid."""
+
+    region: Region
+    lon: float
+    lat: float
+    base_h: float
+    epsg: int
+    x_c: float
+    y_c: float
+    plans: list
+    h_band: tuple[float, float]
+    grid: Grid
+
+
+@dataclass
+class _Delivery:
+    """The errors of the delivered product: pointing biases (px) and datum offset (m)."""
+
+    bias_px: float
+    common: ImageBias
+    relative: list[ImageBias]
+    systematic: float
+    random_part: float
+
+    @property
+    def datum(self) -> float:
+        return self.systematic + self.random_part
+
+
 def _make(tier: Tier, seed: int, size_px: int, n_views: int, out: Path, bias_px, datum_offset_m, progress,
           markers) -> dict:
     rng = _rngs(tier, seed)
     _progress(progress, 0.0, "planning")
+    site = _plan_site(tier, rng, size_px, n_views)
 
+    _progress(progress, 0.05, "scene")
+    cell = tier.gsd_m
+    X, Y = site.grid.centres()
+    surface = generate_surface(tier.style, rng["surface"], X - site.x_c, Y - site.y_c, cell, site.base_h,
+                               tier.max_building_m, markers=markers, relief_scale=site.region.relief_scale)
+    z = np.clip(surface.height_m, site.h_band[0] + 1.0, site.h_band[1] - 1.0)
+    field = HeightField(z)
+    maps = ShadingMaps(surface.albedo, surface.texture_amp, surface_normals(z, cell), sky_openness(z, cell),
+                       fine_texture(rng["texture"]))
+    radiometry = draw_radiometry(rng["radiometry"], n_views, tier.same_pass)
+    target = geodetic_to_ecef(site.lon, site.lat, site.base_h)
+    delivery = _draw_delivery(tier, rng["bias"], size_px, n_views, bias_px, datum_offset_m)
+
+    views, unbiased_rpcs, lit_cache = [], [], {}
+    for i, plan in enumerate(site.plans):
+        span = 0.85 / n_views
+        _progress(progress, 0.1 + span * i, f"rendering view {i}")
+        sun_az_grid = _grid_azimuth(site.lon, site.lat, site.epsg, plan.sun_azimuth_deg)
+        key = (round(sun_az_grid, 6), round(plan.sun_elevation_deg, 6))
+        if key not in lit_cache:
+            lit_cache[key] = sun_visibility(z, cell, *key)
+        image, truth = render_view(plan.camera, site.grid, field, maps, lit_cache[key],
+                                   sun_vector(*key), plan.angles["zenith_deg"], radiometry[i], rng["noise"])
+        _progress(progress, 0.1 + span * (i + 0.8), f"fitting RPC {i}")
+        view, rpc_true = _deliver_view(out, i, plan, image, truth, radiometry[i], site, delivery, size_px)
+        views.append(view)
+        unbiased_rpcs.append(rpc_true)
+
+    _progress(progress, 0.95, "writing")
+    write_geotiff(out / "truth_dsm.tif", z.astype(np.float32), crs=f"EPSG:{site.epsg}",
+                  transform=site.grid.transform, nodata=NODATA, units="metre",
+                  tags={"GEORAY_SYNTH": f"{tier.name} seed {seed}", "VERTICAL": "WGS84 ellipsoid, truth frame"})
+    pairs = _pairs(views, unbiased_rpcs, size_px, site.base_h + delivery.datum, target)
+    scene = _scene_record(tier, seed, size_px, n_views, site, delivery, z, surface, views, pairs)
+    write_json(out / SCENE_FILE, scene)
+    _progress(progress, 1.0, "done")
+    return scene
+
+
+def _plan_site(tier: Tier, rng: dict[str, np.random.Generator], size_px: int, n_views: int) -> _Site:
+    """Draw the region and the scene centre (snapped to a cell corner), plan the views, cover them with a grid."""
     region = tier.regions[int(rng["place"].integers(len(tier.regions)))]
     lon = region.lon + rng["place"].uniform(-region.jitter_deg, region.jitter_deg)
     lat = region.lat + rng["place"].uniform(-region.jitter_deg, region.jitter_deg)
@@ -217,111 +259,94 @@ def _make(tier: Tier, seed: int, size_px: int, n_views: int, out: Path, bias_px,
     bound = _RELIEF_BOUND_M[tier.style] * region.relief_scale
     h_band = (base_h - bound, base_h + bound + tier.max_building_m + 5.0)
     grid = _grid_for(plans, epsg, x_c, y_c, cell, h_band)
+    return _Site(region, lon, lat, base_h, epsg, x_c, y_c, plans, h_band, grid)
 
-    _progress(progress, 0.05, "scene")
-    X, Y = grid.centres()
-    surface = generate_surface(tier.style, rng["surface"], X - x_c, Y - y_c, cell, base_h, tier.max_building_m,
-                               markers=markers, relief_scale=region.relief_scale)
-    z = np.clip(surface.height_m, h_band[0] + 1.0, h_band[1] - 1.0)
-    field = HeightField(z)
-    maps = ShadingMaps(surface.albedo, surface.texture_amp, surface_normals(z, cell), sky_openness(z, cell),
-                       fine_texture(rng["texture"]))
-    radiometry = draw_radiometry(rng["radiometry"], n_views, tier.same_pass)
-    target = geodetic_to_ecef(lon, lat, base_h)
 
-    # pointing bias and datum offset of the delivered product
+def _draw_delivery(tier: Tier, rng: np.random.Generator, size_px: int, n_views: int, bias_px,
+                   datum_offset_m) -> _Delivery:
+    """Pointing bias (a common one and one per view, about the image centre) and datum offset of the product."""
     centre = (size_px / 2, size_px / 2)
     b = 1.0 if bias_px is None else float(bias_px)
-    common = _draw_bias(rng["bias"], b, centre)
-    relative = [_draw_bias(rng["bias"], 0.5 * b, centre) for _ in range(n_views)]
+    common = _draw_bias(rng, b, centre)
+    relative = [_draw_bias(rng, 0.5 * b, centre) for _ in range(n_views)]
     systematic = tier.datum_systematic_m if datum_offset_m is None else float(datum_offset_m)
-    random_part = float(np.clip(rng["bias"].normal(0.0, tier.datum_random_m), -2 * tier.datum_random_m,
+    random_part = float(np.clip(rng.normal(0.0, tier.datum_random_m), -2 * tier.datum_random_m,
                                 2 * tier.datum_random_m))
-    datum = systematic + random_part
+    return _Delivery(b, common, relative, systematic, random_part)
 
-    views, unbiased_rpcs, lit_cache = [], [], {}
-    for i, plan in enumerate(plans):
-        span = 0.85 / n_views
-        _progress(progress, 0.1 + span * i, f"rendering view {i}")
-        sun_az_grid = _grid_azimuth(lon, lat, epsg, plan.sun_azimuth_deg)
-        key = (round(sun_az_grid, 6), round(plan.sun_elevation_deg, 6))
-        if key not in lit_cache:
-            lit_cache[key] = sun_visibility(z, cell, *key)
-        image, truth = render_view(plan.camera, grid, field, maps, lit_cache[key],
-                                   sun_vector(*key), plan.angles["zenith_deg"], radiometry[i], rng["noise"])
-        _progress(progress, 0.1 + span * (i + 0.8), f"fitting RPC {i}")
-        total = common.compose(relative[i])
-        rpc_true, fit_true = fit_rpc(plan.camera, h_band, datum, None)
-        rpc_delivered, fit_delivered = fit_rpc(plan.camera, h_band, datum, total)
-        worst = max(fit_true.max_px, fit_delivered.max_px)
-        if worst > MAX_FIT_ERROR_PX:
-            raise RuntimeError(f"RPC fit of view {i} misses the rigorous model by {worst:.3g} px "
-                               f"(more than {MAX_FIT_ERROR_PX} px)")
-        _write_view(out / f"view_{i}.tif", image, rpc_delivered)
-        _write_truth_view(out / f"truth_view_{i}.tif", truth)
-        unbiased_rpcs.append(rpc_true)
-        inc_zen, inc_az = rpc_true.incidence_angles(size_px / 2, size_px / 2, base_h + datum)
-        valid = np.isfinite(truth)
-        views.append({
-            "image": f"view_{i}.tif", "truth": f"truth_view_{i}.tif",
-            "off_nadir_deg": plan.angles["off_nadir_deg"], "azimuth_deg": plan.angles["azimuth_deg"],
-            "zenith_deg": plan.angles["zenith_deg"],
-            "incidence": {"zenith_deg": float(inc_zen), "azimuth_deg": float(inc_az)},
-            "acquisition_time_utc": plan.time_utc.isoformat().replace("+00:00", "Z"),
-            "date": plan.time_utc.date().isoformat(),
-            "orbit_altitude_m": plan.angles["altitude_m"], "slant_range_m": plan.angles["slant_range_m"],
-            "sun": {"azimuth_deg": plan.sun_azimuth_deg, "elevation_deg": plan.sun_elevation_deg},
-            "bias": {"common": common.to_dict(), "relative": relative[i].to_dict(), "total": total.to_dict()},
-            "rpc_unbiased": rpc_true.to_dict(),
-            "rpc_fit": {"delivered": fit_delivered.to_dict(), "unbiased": fit_true.to_dict()},
-            "radiometry": radiometry[i].to_dict(),
-            "dn": {"min": int(image.min()), "median": float(np.median(image)), "max": int(image.max())},
-            "truth_valid_fraction": float(valid.mean()),
-            "sensor": plan.camera.to_dict(),
-        })
 
-    _progress(progress, 0.95, "writing")
-    write_geotiff(out / "truth_dsm.tif", z.astype(np.float32), crs=f"EPSG:{epsg}",
-                  transform=_affine(grid), nodata=NODATA, units="metre",
-                  tags={"GEORAY_SYNTH": f"{tier.name} seed {seed}", "VERTICAL": "WGS84 ellipsoid, truth frame"})
+def _deliver_view(out: Path, i: int, plan, image: np.ndarray, truth: np.ndarray, radiometry: Radiometry,
+                  site: _Site, delivery: _Delivery, size_px: int) -> tuple[dict, RPCModel]:
+    """Fit view ``i``'s RPCs (true and delivered), write its image and truth view; (scene.json record, true RPC)."""
+    total = delivery.common.compose(delivery.relative[i])
+    rpc_true, fit_true = fit_rpc(plan.camera, site.h_band, delivery.datum, None)
+    rpc_delivered, fit_delivered = fit_rpc(plan.camera, site.h_band, delivery.datum, total)
+    worst = max(fit_true.max_px, fit_delivered.max_px)
+    if worst > MAX_FIT_ERROR_PX:
+        raise RuntimeError(f"RPC fit of view {i} misses the rigorous model by {worst:.3g} px "
+                           f"(more than {MAX_FIT_ERROR_PX} px)")
+    write_view(out / f"view_{i}.tif", image, rpc_delivered)
+    write_truth_view(out / f"truth_view_{i}.tif", truth)
+    inc_zen, inc_az = rpc_true.incidence_angles(size_px / 2, size_px / 2, site.base_h + delivery.datum)
+    valid = np.isfinite(truth)
+    return {
+        "image": f"view_{i}.tif", "truth": f"truth_view_{i}.tif",
+        "off_nadir_deg": plan.angles["off_nadir_deg"], "azimuth_deg": plan.angles["azimuth_deg"],
+        "zenith_deg": plan.angles["zenith_deg"],
+        "incidence": {"zenith_deg": float(inc_zen), "azimuth_deg": float(inc_az)},
+        "acquisition_time_utc": plan.time_utc.isoformat().replace("+00:00", "Z"),
+        "date": plan.time_utc.date().isoformat(),
+        "orbit_altitude_m": plan.angles["altitude_m"], "slant_range_m": plan.angles["slant_range_m"],
+        "sun": {"azimuth_deg": plan.sun_azimuth_deg, "elevation_deg": plan.sun_elevation_deg},
+        "bias": {"common": delivery.common.to_dict(), "relative": delivery.relative[i].to_dict(),
+                 "total": total.to_dict()},
+        "rpc_unbiased": rpc_true.to_dict(),
+        "rpc_fit": {"delivered": fit_delivered.to_dict(), "unbiased": fit_true.to_dict()},
+        "radiometry": radiometry.to_dict(),
+        "dn": {"min": int(image.min()), "median": float(np.median(image)), "max": int(image.max())},
+        "truth_valid_fraction": float(valid.mean()),
+        "sensor": plan.camera.to_dict(),
+    }, rpc_true
+
+
+def _pairs(views: list[dict], rpcs: list[RPCModel], size_px: int, h_rpc: float, target) -> list[dict]:
+    """Convergence angle and disparity rate at the image centre of every pair of views."""
     pairs = []
-    h_rpc = base_h + datum
-    for i in range(n_views):
-        for j in range(i + 1, n_views):
-            rho, dq = disparity_rate(unbiased_rpcs[i], unbiased_rpcs[j], size_px / 2, size_px / 2, h_rpc)
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            rho, dq = disparity_rate(rpcs[i], rpcs[j], size_px / 2, size_px / 2, h_rpc)
             ci, cj = (PushbroomCamera.from_dict(views[k]["sensor"]) for k in (i, j))
             conv = convergence_deg(ci.orbit.position(ci.t_centre_s), cj.orbit.position(cj.t_centre_s), target)
             pairs.append({"ref": i, "src": j, "convergence_deg": conv, "disparity_rate_px_per_m": float(rho),
                           "dq_dh_px_per_m": [float(v) for v in dq]})
+    return pairs
+
+
+def _scene_record(tier: Tier, seed: int, size_px: int, n_views: int, site: _Site, delivery: _Delivery,
+                  z: np.ndarray, surface, views: list[dict], pairs: list[dict]) -> dict:
+    """The scene.json content."""
     label_counts = np.bincount(surface.label.ravel(), minlength=len(CLASS_NAMES) + 1)
-    scene = {
+    grid, plans, h_band, datum = site.grid, site.plans, site.h_band, delivery.datum
+    return {
         "format": FORMAT, "tier": tier.name, "seed": seed,
         "split": "held_out" if seed >= HELD_OUT_SEED else "train",
-        "region": region.name, "style": tier.style,
-        "centre": {"lon": lon, "lat": lat, "h_m": base_h, "utm_x_m": float(x_c), "utm_y_m": float(y_c)},
-        "utm_epsg": epsg, "gsd_m": tier.gsd_m, "size_px": [size_px, size_px], "n_views": n_views,
+        "region": site.region.name, "style": tier.style,
+        "centre": {"lon": site.lon, "lat": site.lat, "h_m": site.base_h, "utm_x_m": float(site.x_c),
+                   "utm_y_m": float(site.y_c)},
+        "utm_epsg": site.epsg, "gsd_m": tier.gsd_m, "size_px": [size_px, size_px], "n_views": n_views,
         "sun": {"azimuth_deg": plans[0].sun_azimuth_deg, "elevation_deg": plans[0].sun_elevation_deg},
         "height_range_m": {"min": float(z.min()), "max": float(z.max())},
         "rpc_height_range_m": {"min": h_band[0] + datum, "max": h_band[1] + datum},
-        "datum_offset_m": {"systematic": systematic, "random": random_part, "total": datum,
+        "datum_offset_m": {"systematic": delivery.systematic, "random": delivery.random_part, "total": datum,
                            "meaning": "h_rpc = h_truth + total"},
-        "bias_px": b,
-        "dsm": {"file": "truth_dsm.tif", "width": grid.nx, "height": grid.ny, "cell_m": cell,
-                "west_m": float(grid.x0), "north_m": float(grid.y0)},
+        "bias_px": delivery.bias_px,
+        "dsm": {"file": "truth_dsm.tif", "width": grid.width, "height": grid.height, "cell_m": tier.gsd_m,
+                "west_m": float(grid.west_m), "north_m": float(grid.north_m)},
         "cover": {CLASS_NAMES[k]: float(label_counts[k] / surface.label.size) for k in CLASS_NAMES},
         "counts": surface.counts,
-        "markers": [_marker_record(m, x_c, y_c, epsg) for m in surface.markers],
+        "markers": [_marker_record(m, site.x_c, site.y_c, site.epsg) for m in surface.markers],
         "views": views, "pairs": pairs,
     }
-    _write_json(out / SCENE_FILE, scene)
-    _progress(progress, 1.0, "done")
-    return scene
-
-
-def _affine(grid: Grid):
-    from rasterio.transform import from_origin
-
-    return from_origin(grid.x0, grid.y0, grid.cell_m, grid.cell_m)
 
 
 def _marker_record(m: dict, x_c: float, y_c: float, epsg: int) -> dict:

@@ -14,12 +14,17 @@ Seeds below 9000 are for training and tuning; seeds 9000 and up are held out for
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from georay.errors import BadInput
 
 #: First held-out seed: seeds ≥ this are for evaluation only.
 HELD_OUT_SEED = 9000
+#: Seeds are below 2^31 (numpy and torch generators take them as 32-bit integers).
+MAX_SEED = 2 ** 31 - 1
+#: Most seeds one range may name: a typo (8000-80000) is refused before any work starts.
+MAX_SEEDS_PER_RANGE = 100_000
 
 
 @dataclass(frozen=True)
@@ -124,3 +129,36 @@ def check_seed(seed) -> int:
     if seed < 0 or seed >= 2 ** 31:
         raise BadInput(f"--seed {seed} is out of range: use 0 ≤ seed < 2^31 (seeds ≥ {HELD_OUT_SEED} are held out)")
     return seed
+
+
+def seed_range(text, held_out: bool | None = None, option: str = "--seeds") -> list[int]:
+    """The seeds of an inclusive range ``A-B`` (or one seed ``A``), the one parser of seed ranges.
+
+    Args:
+        text: ``"8000-8015"`` or ``"8000"``.
+        held_out: True: every seed must be held out (≥ :data:`HELD_OUT_SEED`), for evaluation;
+            False: every seed must be below it, for training, calibration and model choice;
+            None: either side.
+        option: the option named in the messages.
+
+    Raises:
+        BadInput: not ``A`` or ``A-B`` with 0 ≤ A ≤ B < 2^31, more than
+            :data:`MAX_SEEDS_PER_RANGE` seeds, or a seed on the wrong side of the held-out line.
+    """
+    match = re.fullmatch(r"\s*([0-9]+)\s*(?:-\s*([0-9]+)\s*)?", str(text))
+    if match is None:
+        raise BadInput(f"{option} {text!r} is not a seed range: write A-B (inclusive, A <= B) or one seed A")
+    a = int(match[1])
+    b = int(match[2] or a)
+    if b < a:
+        raise BadInput(f"{option} {text!r}: the range runs backwards; write the smaller seed first ({b}-{a})")
+    if b > MAX_SEED:
+        raise BadInput(f"{option} {text!r}: seeds must be below 2^31")
+    if b - a + 1 > MAX_SEEDS_PER_RANGE:
+        raise BadInput(f"{option} {text!r}: {b - a + 1} seeds is more than {MAX_SEEDS_PER_RANGE} in one run")
+    if held_out is True and a < HELD_OUT_SEED:
+        raise BadInput(f"{option} {text}: evaluation uses held-out seeds only (>= {HELD_OUT_SEED})")
+    if held_out is False and b >= HELD_OUT_SEED:
+        raise BadInput(f"{option} {text}: seeds >= {HELD_OUT_SEED} are held out for evaluation and never used "
+                       "to fit or choose")
+    return list(range(a, b + 1))

@@ -2,7 +2,7 @@
 
 A tile folder holds ``view_0.tif``, ``view_1.tif``, ... (uint16, RPC tags), ``truth_view_0.tif``
 (float32 truth-frame height seen by each view-0 pixel, nodata −9999) and ``scene.json`` (with
-its ``seed``). Seeds ≥ 9000 are held out for evaluation and refused here.
+its ``seed``). Held-out seeds (≥ ``georay.synth.tiers.HELD_OUT_SEED``) are for evaluation and refused here.
 
 Height bracket for training (documented leakage, training only): the 2–98 % range of the
 crop's truth, moved into the RPC frame with the tile's datum offset from ``scene.json``
@@ -26,12 +26,12 @@ import numpy as np
 import torch
 
 from georay.camera.rpc import RPCModel
+from georay.camera.windows import source_window
 from georay.errors import BadInput
+from georay.io import NODATA
 from georay.model.network import make_batch
-from georay.model.rays import Bracket, Window, compute_ray_geometry, source_window_for
+from georay.model.rays import Bracket, Window, compute_ray_geometry
 from georay.synth.tiers import HELD_OUT_SEED
-
-NODATA = -9999.0
 
 
 @dataclass
@@ -60,7 +60,7 @@ def find_tiles(dirs: list[str | Path]) -> list[Path]:
                 seed = tile_seed(c)
                 if seed >= HELD_OUT_SEED:
                     raise BadInput(f"{c}: seed {seed} is held out for evaluation (seeds ≥ {HELD_OUT_SEED}); "
-                                   "train on seeds below 9000 only")
+                                   f"train on seeds below {HELD_OUT_SEED} only")
                 found.append(c)
     if not found:
         raise BadInput(f"no synthetic tiles (folders with scene.json, view_0.tif, truth_view_0.tif) under {list(map(str, dirs))}")
@@ -204,7 +204,8 @@ class TileSampler:
             ref_rpc, src_rpcs = ref_rpc.shifted_height(delta), [r.shifted_height(delta) for r in src_rpcs]
             bracket, truth = bracket.shifted(delta), truth + delta
         size = (cfg.src_crop_px, cfg.src_crop_px)
-        src_wins = [source_window_for(ref_rpc, r, ref_win, bracket, size) for r in src_rpcs]
+        src_wins = [Window(*source_window(ref_rpc, r, (col0, row0, s, s), (bracket.lo_m, bracket.hi_m), size=size))
+                    for r in src_rpcs]
         return SampleSpec(ref_rpc, src_rpcs, ref_win, src_wins, bracket, crop(tile.images[0], ref_win),
                           [crop(tile.images[i], w) for i, w in zip(src_ids, src_wins)], truth, delta, str(tile.path),
                           tile.datum_offset_m)

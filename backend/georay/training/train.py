@@ -208,7 +208,6 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     import torch
 
     from georay.model import GeoRayModel, ModelConfig, collate, resolve_device, save_model
-    from georay.model.checkpoint import load_weights, read_checkpoint
     from georay.training.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
 
     out_dir = Path(cfg.out_dir)
@@ -233,26 +232,12 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed)
     start = 0
     if cfg.init and not resume:
-        init_cfg, tensors, _ = read_checkpoint(cfg.init)
-        if init_cfg.to_dict() != model_cfg.to_dict():
-            raise BadInput(f"init model {cfg.init} has another model configuration than this run's 'model': "
-                           "copy its configuration (the .config.json beside it) into the training configuration")
-        load_weights(model, tensors, cfg.init)
+        _load_same_model(model, cfg.init, model_cfg, f"init model {cfg.init} has another model configuration "
+                         "than this run's 'model': copy its configuration (the .config.json beside it) into the "
+                         "training configuration")
         log(f"weights initialised from {cfg.init}")
     if resume:
-        latest = _latest(out_dir)
-        if latest is None:
-            raise BadInput(f"--resume: no checkpoint in {out_dir} (no latest.json)")
-        saved_cfg, tensors, _ = read_checkpoint(latest["model"])
-        if saved_cfg.to_dict() != model_cfg.to_dict():
-            raise BadInput(f"--resume: the checkpoint in {out_dir} was trained with another model configuration")
-        load_weights(model, tensors, latest["model"])
-        state = torch.load(latest["state"], map_location=device, weights_only=True)
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["torch_rng"])
-        sampler.rng.bit_generator.state = json.loads(state["sampler_rng"])
-        start = int(state["step"])
+        start = _resume(model, opt, sched, sampler, out_dir, model_cfg, device)
         log(f"resumed from step {start}")
     model.train()
     log_path = out_dir / "train_log.jsonl"
@@ -263,23 +248,11 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
             t0 = time.perf_counter()
             specs = [sampler.spec() for _ in range(cfg.batch_size)]
             batch = {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}
-            out = model(batch)
-            losses = compute_losses(out, batch, cfg.loss_weights)
-            if not torch.isfinite(losses["total"]):
-                raise RuntimeError(f"training diverged at step {step} (loss {float(losses['total'])})")
-            opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            gnorm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip))
-            opt.step()
-            sched.step()
+            losses, gnorm = _optimiser_step(model, opt, sched, params, batch, cfg, step)
             times.append(time.perf_counter() - t0)
             done = step + 1
             if done % cfg.log_every == 0 or done == cfg.steps or done % cfg.monitor_every == 0:
-                rec = {"step": done, "lr": opt.param_groups[0]["lr"], "grad_norm": gnorm,
-                       "step_time_s": float(np.mean(times[-cfg.log_every:]))}
-                rec.update({f"loss_{name}": float(v.detach()) for name, v in losses.items() if name not in ("total", "mae_m")})
-                rec["loss_total"] = float(losses["total"].detach())
-                rec["mae_m"] = float(losses["mae_m"])
+                rec = _log_record(done, opt.param_groups[0]["lr"], gnorm, times[-cfg.log_every:], losses)
                 if done % cfg.monitor_every == 0 or done == cfg.steps:
                     rec.update(monitor_identities(model, specs[0], k, stride, device, float(mon_rng.uniform(-7, 7))))
                 log_file.write(json.dumps(rec) + "\n")
@@ -295,6 +268,58 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     save_model(model, final, {"steps": cfg.steps, "trainable_parameters": n_params})
     return {"model": str(final), "steps": cfg.steps, "log": str(log_path), "trainable_parameters": n_params,
             "mean_step_time_s": float(np.mean(times)) if times else None, "last": last, "device": str(device)}
+
+
+def _load_same_model(model, path, model_cfg, mismatch: str) -> None:
+    """Load a model file's weights into ``model``; :class:`BadInput` ``mismatch`` if its configuration differs."""
+    from georay.model.checkpoint import load_weights, read_checkpoint
+
+    saved_cfg, tensors, _ = read_checkpoint(path)
+    if saved_cfg.to_dict() != model_cfg.to_dict():
+        raise BadInput(mismatch)
+    load_weights(model, tensors, path)
+
+
+def _resume(model, opt, sched, sampler, out_dir: Path, model_cfg, device) -> int:
+    """Restore model, optimiser, scheduler and random states from ``latest.json``; the step reached."""
+    import torch
+
+    latest = _latest(out_dir)
+    if latest is None:
+        raise BadInput(f"--resume: no checkpoint in {out_dir} (no latest.json)")
+    _load_same_model(model, latest["model"], model_cfg,
+                     f"--resume: the checkpoint in {out_dir} was trained with another model configuration")
+    state = torch.load(latest["state"], map_location=device, weights_only=True)
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["torch_rng"])
+    sampler.rng.bit_generator.state = json.loads(state["sampler_rng"])
+    return int(state["step"])
+
+
+def _optimiser_step(model, opt, sched, params, batch: dict, cfg: TrainConfig, step: int):
+    """Forward, losses, backward, clipped AdamW step; returns (losses, gradient norm before clipping)."""
+    import torch
+
+    out = model(batch)
+    losses = compute_losses(out, batch, cfg.loss_weights)
+    if not torch.isfinite(losses["total"]):
+        raise RuntimeError(f"training diverged at step {step} (loss {float(losses['total'])})")
+    opt.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    gnorm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip))
+    opt.step()
+    sched.step()
+    return losses, gnorm
+
+
+def _log_record(done: int, lr: float, gnorm: float, recent_times: list[float], losses: dict) -> dict:
+    """The train_log.jsonl line of step ``done``: learning rate, gradient norm, step time (s), losses."""
+    rec = {"step": done, "lr": lr, "grad_norm": gnorm, "step_time_s": float(np.mean(recent_times))}
+    rec.update({f"loss_{name}": float(v.detach()) for name, v in losses.items() if name not in ("total", "mae_m")})
+    rec["loss_total"] = float(losses["total"].detach())
+    rec["mae_m"] = float(losses["mae_m"])
+    return rec
 
 
 def _save(model, opt, sched, sampler, step, out_dir: Path, cfg: TrainConfig, n_params: int) -> None:

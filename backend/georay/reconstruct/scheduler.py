@@ -1,0 +1,91 @@
+"""Where window tasks run: in-process (default), Dask threads, a Dask ``LocalCluster`` or a cluster.
+
+Results go to the block writer as they arrive. On Dask at most two tasks per worker are in
+flight (so the writer's open blocks stay a bounded strip), failed tasks are retried, and a
+worker lost mid-run only delays its window.
+"""
+
+from __future__ import annotations
+
+import os
+
+from georay.errors import BadInput
+from georay.reconstruct.worker import WindowTask, run_window
+from georay.reconstruct.writer import BlockWriter
+
+RETRIES = 3
+
+
+def _client(scheduler: str, workers: int | None):
+    """A Dask distributed client for ``threads``, ``local`` or a scheduler address."""
+    from distributed import Client, LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    if scheduler == "threads":
+        return Client(LocalCluster(processes=False, n_workers=1, threads_per_worker=n, dashboard_address=None))
+    if scheduler == "local":
+        return Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None))
+    if scheduler.startswith(("tcp://", "tls://", "ucx://")):
+        try:
+            return Client(scheduler, timeout="20s")
+        except OSError as exc:
+            raise BadInput(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+    raise BadInput(f"--scheduler {scheduler!r}: choose local, threads or a scheduler address tcp://HOST:PORT")
+
+
+def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, scheduler: str | None,
+            workers: int | None, reporter, start: float = 0.1, end: float = 0.95) -> dict:
+    """Run the window tasks and feed their results to the writer as they arrive.
+
+    Args:
+        tasks: the windows, in the order the writer prefers them.
+        blocks: task index → the output blocks it touches.
+        writer: receives every result.
+        scheduler: None (in-process), ``threads``, ``local`` or a scheduler address.
+        workers: workers of ``threads`` / ``local``; None = the CPU cores.
+        reporter: progress goes from ``start`` to ``end`` as windows finish.
+
+    Returns:
+        ``windows``, ``window_seconds`` (one per window), ``scheduler`` and, on Dask, ``workers``.
+    """
+    stats = {"windows": len(tasks), "window_seconds": [], "scheduler": scheduler or "in-process"}
+
+    def take(done: int, res) -> None:
+        writer.add(res, blocks[res.index])
+        stats["window_seconds"].append(res.seconds)
+        reporter.progress(start + (end - start) * done / len(tasks), f"inference {done}/{len(tasks)}")
+
+    if not scheduler:
+        for i, task in enumerate(tasks):
+            take(i + 1, run_window(task))
+        return stats
+    client = _client(scheduler, workers)
+    try:
+        stats["workers"] = _run_on_dask(client, tasks, take, reporter)
+    finally:
+        cluster = getattr(client, "cluster", None)
+        client.close()
+        if cluster is not None and scheduler in ("threads", "local"):
+            cluster.close()
+    return stats
+
+
+def _run_on_dask(client, tasks: list[WindowTask], take, reporter) -> int:
+    """Submit the tasks, two per worker in flight; ``take(done, result)`` each result. Returns the workers."""
+    from distributed import as_completed
+
+    n_workers = max(1, len(client.scheduler_info()["workers"]))
+    reporter.log(f"Dask scheduler {client.scheduler.address} with {n_workers} worker(s)")
+    queue = list(tasks)
+    in_flight = as_completed()
+    for _ in range(min(len(queue), 2 * n_workers)):
+        in_flight.add(client.submit(run_window, queue.pop(0), retries=RETRIES, pure=False))
+    done = 0
+    for fut in in_flight:
+        res = fut.result()
+        fut.release()
+        done += 1
+        take(done, res)
+        if queue:
+            in_flight.add(client.submit(run_window, queue.pop(0), retries=RETRIES, pure=False))
+    return n_workers

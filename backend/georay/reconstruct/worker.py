@@ -1,0 +1,171 @@
+"""One inference window, run on a worker: read its crops, estimate heights, cut its rays, grid them.
+
+Each output pixel of the estimator is cut into ``sub`` × ``sub`` sub-rays so that every output
+cell receives several rays; the sub-rays' heights are bilinear on smooth ground and the pixel's
+own across an edge (:func:`upsample_heights`). Cut at those heights, the rays are gridded onto
+the window's box of output cells (highest point per cell, small gaps filled), each cell with
+the blend weight of its ray (linear ramps over the window overlap).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from georay.camera.rpc import RPCModel
+from georay.camera.views import View
+from georay.camera.windows import source_window
+from georay.grid import Grid
+from georay.reconstruct.estimators import make_estimator
+from georay.reconstruct.rasterize import fill_small_gaps, fill_values, splat_points
+
+EDGE_M = 2.0  # a height step between neighbouring output pixels above this is an edge, not a slope
+FILL_PX = 3.0  # largest sampling gap (cells) filled in a window's grid
+
+
+@dataclass
+class WindowTask:
+    """One inference window: everything a worker needs, and nothing it must share."""
+
+    index: int
+    ref_path: str
+    src_paths: list[str]
+    ref_rpc: RPCModel
+    src_rpcs: list[RPCModel]  # pointing-corrected
+    window: tuple[int, int, int, int]  # reference pixels (col0, row0, width, height)
+    bracket: tuple[float, float]
+    estimator: dict
+    grid: Grid
+    cells: tuple[int, int, int, int]  # output cells (row0, col0, rows, cols) this window may touch
+    overlap_px: int
+    torch_threads: int | None = None
+
+
+@dataclass
+class WindowResult:
+    """A window's contribution to the output: weighted sums over its cell box."""
+
+    index: int
+    cells: tuple[int, int, int, int]
+    h_w: np.ndarray  # Σ w·H, float64 [rows, cols]
+    s_w: np.ndarray  # Σ w·σ
+    w: np.ndarray  # Σ w
+    seconds: float
+
+
+def run_window(task: WindowTask) -> WindowResult:
+    """Read a window's crops, estimate heights, cut its rays and grid them (runs on a worker)."""
+    t0 = time.monotonic()
+    if task.torch_threads:
+        import torch
+
+        torch.set_num_threads(task.torch_threads)
+    est = make_estimator(task.estimator)
+    wins = _source_windows(task)
+    ref_img = View(task.ref_path, task.ref_rpc, 0, 0).read(*task.window)
+    src_imgs = [View(p, rpc, 0, 0).read(*x) for p, rpc, x in zip(task.src_paths, task.src_rpcs, wins)]
+    height, sigma = est(ref_img, src_imgs, task.ref_rpc, task.src_rpcs, task.window, wins, task.bracket)
+    dsm, sig, wcell = _grid_window(task, height, sigma, est.stride)
+    got = np.isfinite(dsm) & np.isfinite(sig) & np.isfinite(wcell) & (wcell > 0)
+    wv = np.where(got, wcell, 0.0).astype(np.float64)
+    return WindowResult(task.index, task.cells, np.where(got, dsm * wv, 0.0), np.where(got, sig * wv, 0.0), wv,
+                        time.monotonic() - t0)
+
+
+def _source_windows(task: WindowTask) -> list[tuple[int, int, int, int]]:
+    """Source windows of one size (the largest traced box), each centred on its own rays."""
+    boxes = [source_window(task.ref_rpc, rpc, task.window, task.bracket) for rpc in task.src_rpcs]
+    size = (max(b[2] for b in boxes), max(b[3] for b in boxes))
+    return [source_window(task.ref_rpc, rpc, task.window, task.bracket, size=size) for rpc in task.src_rpcs]
+
+
+def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride: int):
+    """Cut the window's sub-rays at their heights and grid them onto its cell box.
+
+    Returns:
+        (dsm, sigma, weight) float32 [rows, cols] of ``task.cells``: the highest point per cell,
+        its σ and its blend weight, small gaps filled, NaN elsewhere.
+    """
+    from georay.camera.geodesy import lonlat_to_utm
+
+    c0, r0, w, h = task.window
+    oh, ow = height.shape
+    gsd = gsd_m(task.ref_rpc, (c0 + w / 2, r0 + h / 2), 0.5 * (task.bracket[0] + task.bracket[1]), task.grid.epsg)
+    sub = max(2, int(math.ceil(2 * stride * gsd / task.grid.resolution_m)))  # several rays per output cell
+    offs = (np.arange(sub) + 0.5) / sub
+    cols = (c0 + stride * (np.arange(ow)[:, None] + offs[None, :])).reshape(-1)
+    rows = (r0 + stride * (np.arange(oh)[:, None] + offs[None, :])).reshape(-1)
+    CC, RR = np.meshgrid(cols, rows)
+    H, S = upsample_heights(height, sigma, sub)
+    ramp = np.outer(blend_ramp(oh, task.overlap_px // stride), blend_ramp(ow, task.overlap_px // stride))
+    W = np.repeat(np.repeat(ramp, sub, 0), sub, 1)
+    ok = np.isfinite(H) & np.isfinite(S)
+    lon, lat = task.ref_rpc.localize(CC[ok], RR[ok], H[ok])
+    x, y = lonlat_to_utm(lon, lat, task.grid.epsg)
+    box = task.grid.subgrid(*task.cells)
+    dsm, sig = splat_points(box, x, y, H[ok], S[ok])
+    _, wcell = splat_points(box, x, y, H[ok], W[ok])  # the blend weight of each cell's chosen ray
+    hit = np.isfinite(dsm)
+    dsm, sig = fill_small_gaps(dsm, sig, FILL_PX)
+    return dsm, sig, fill_values(np.nan_to_num(wcell, nan=0.0), hit, FILL_PX)
+
+
+def blend_ramp(n: int, overlap: int) -> np.ndarray:
+    """[n] blend weights along one window axis: linear ramps over the overlap, flat in the middle."""
+    if overlap <= 0:
+        return np.ones(n)
+    i = np.arange(n) + 0.5
+    return np.clip(np.minimum(i, n - i) / max(overlap, 1), 1e-3, 1.0)
+
+
+def upsample_heights(height: np.ndarray, sigma: np.ndarray, sub: int, edge_m: float = EDGE_M):
+    """Heights and σ at ``sub`` × ``sub`` sub-rays per network output pixel.
+
+    Bilinear between the output pixels' centres where the four around a sub-ray lie within
+    ``edge_m`` of each other (smooth ground: no 1-m terraces in the DSM), the pixel's own value
+    across a larger step (a roof edge stays a step, with no made-up heights half-way down the
+    wall). Shifting every height by δ shifts the result by δ.
+
+    Args:
+        height, sigma: [oh, ow] metres, NaN = none.
+        sub: sub-rays per output pixel side.
+        edge_m: the height step (m) above which neighbours are across an edge.
+
+    Returns:
+        (height, sigma) [oh · sub, ow · sub].
+    """
+    oh, ow = height.shape
+    offs = (np.arange(sub) + 0.5) / sub - 0.5
+
+    def axis(n):
+        u = np.clip((np.arange(n)[:, None] + offs[None, :]).reshape(-1), 0.0, n - 1.0)
+        i0 = np.clip(np.floor(u).astype(int), 0, max(n - 2, 0))
+        return i0, np.minimum(i0 + 1, n - 1), u - i0
+
+    r0, r1, tr = axis(oh)
+    c0, c1, tc = axis(ow)
+    weights = [np.outer(a, b) for a in (1 - tr, tr) for b in (1 - tc, tc)]
+    smooth = None
+    out = []
+    for a in (height, sigma):
+        corners = [a[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)]
+        with np.errstate(invalid="ignore"):
+            if smooth is None:  # from the heights; σ follows the same choice
+                span = np.max(corners, axis=0) - np.min(corners, axis=0)
+                smooth = np.isfinite(span) & (span < edge_m)
+            bilinear = sum(w * v for w, v in zip(weights, corners))
+        out.append(np.where(smooth, bilinear, np.repeat(np.repeat(a, sub, 0), sub, 1)))
+    return out[0], out[1]
+
+
+def gsd_m(rpc: RPCModel, pixel, h: float, epsg: int) -> float:
+    """Ground sample distance (m/px) of a view at a pixel ``(col, row)`` and height ``h`` (m), in a UTM zone."""
+    from georay.camera.geodesy import lonlat_to_utm
+
+    c, r = pixel
+    lon, lat = rpc.localize(np.array([c, c + 1, c]), np.array([r, r, r + 1]), np.full(3, h))
+    x, y = lonlat_to_utm(lon, lat, epsg)
+    return float(np.sqrt(abs((x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0]))))

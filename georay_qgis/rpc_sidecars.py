@@ -1,0 +1,1 @@
+../backend/georay/camera/sidecars.py
