@@ -1,7 +1,9 @@
-"""File I/O shared by every command: atomic outputs and GeoTIFF writing.
+"""File I/O shared by every command: atomic outputs, the overwrite guard and GeoTIFF writing.
 
 Outputs are written under a temporary name in the destination folder and renamed when
-complete, so a cancelled or failed run never leaves a file that looks finished (DESIGN.md §2).
+complete, so a cancelled or failed run never leaves a file that looks finished (DESIGN.md §2);
+they get the permissions of any new file under the user's umask. No output may overwrite an
+input (:func:`refuse_overwrite`, the rule of :mod:`georay.file_safety`).
 """
 
 from __future__ import annotations
@@ -15,8 +17,33 @@ from pathlib import Path
 import numpy as np
 
 from georay.errors import BadInput
+from georay.file_safety import output_conflict
 
 NODATA = -9999.0
+
+
+def refuse_overwrite(outputs: dict, inputs: dict, with_companions=()) -> None:
+    """Raise :class:`BadInput` when an output would overwrite an input or another output.
+
+    Arguments as :func:`georay.file_safety.output_conflict` (option name → path or paths).
+    """
+    problem = output_conflict(outputs, inputs, with_companions)
+    if problem:
+        raise BadInput(problem)
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the system tells it (Linux)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: the only portable way, set and put back at once
+    os.umask(mask)
+    return mask
 
 
 @contextlib.contextmanager
@@ -24,7 +51,8 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it to ``path`` only on success.
 
     Sidecar files GDAL writes next to the temporary file (``.aux.xml``, ``.ovr``) are moved
-    or removed with it.
+    or removed with it. The file gets the mode a new file would (0666 minus the umask), not
+    ``mkstemp``'s private 0600.
     """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
@@ -35,6 +63,7 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tmp)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
         for ext in (".aux.xml", ".ovr"):
             side = Path(str(tmp) + ext)
@@ -44,6 +73,13 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
         for leftover in (tmp, Path(str(tmp) + ".aux.xml"), Path(str(tmp) + ".ovr")):
             if leftover.exists():
                 leftover.unlink()
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write a text file (HTML, JSON, CSV, Markdown) atomically, UTF-8."""
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
 
 
 def geotiff_profile(width: int, height: int, crs, transform, dtype="float32", nodata=NODATA, count=1) -> dict:

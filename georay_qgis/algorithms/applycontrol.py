@@ -25,7 +25,7 @@ from qgis.core import (
 
 from ..control_points import CONTROL_POINTS_LAYER_NAME, HEIGHT_FIELD, control_points_layer
 from ..styles import DSM, ResultGroup, StyledResult, load_on_completion
-from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, require_file
+from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, refuse_overwrite, require_file
 
 MODES = [
     ("auto", "auto (scalar for 1–2 points, affine for 3+ well-spread points)"),
@@ -186,6 +186,10 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
         out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT, context)
         out_csv = self.parameterAsFileOutput(parameters, self.OUTPUT_RESIDUALS, context)
         out_report = self.parameterAsFileOutput(parameters, self.OUTPUT_REPORT, context)
+        points_layer = self.parameterAsVectorLayer(parameters, self.CONTROL_POINTS, context)
+        refuse_overwrite({"corrected DSM": out_dsm, "residuals table": out_csv, "correction report": out_report},
+                         {"DSM": layer_path(dsm_layer), "control points": layer_path(points_layer) if points_layer else None},
+                         with_companions=("DSM",))
         gcps = QgsProcessingUtils.generateTempFilename("georay_gcps.geojson")
         count = write_points_geojson(source, context, gcps)
         feedback.pushInfo(f"{count} control points, heights from field '{height_field}', mode {mode}.")
@@ -207,7 +211,7 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
             writer.writerow(columns)
             writer.writerows(cells)
         group = ResultGroup("GeoRay Apply Control")
-        load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM corrected (m)", group, 10, with_hillshade=True), self.OUTPUT)
+        load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM corrected", group, 10, with_hillshade=True), self.OUTPUT)
         if columns:
             load_on_completion(context, out_csv, StyledResult.create(None, "Control residuals", group, 0))
         results = {self.OUTPUT: out_dsm, self.OUTPUT_RESIDUALS: out_csv, self.OUTPUT_REPORT: out_report}

@@ -9,6 +9,7 @@ from qgis.PyQt.QtGui import QIcon
 
 from .. import settings
 from ..backend import check_backend, locate_backend
+from ..file_safety import output_conflict
 from ..runner import run_backend
 
 ICON = Path(__file__).resolve().parent.parent / "icons" / "georay.svg"
@@ -74,6 +75,18 @@ class GeoRayAlgorithm(QgsProcessingAlgorithm):
             raise QgsProcessingException(message)
         backend = locate_backend(settings.backend_python())
         return run_backend(backend, self.COMMAND, args, feedback, outputs)
+
+
+def refuse_overwrite(outputs, inputs, with_companions=()):
+    """Raise a QgsProcessingException, before the backend starts, when an output would overwrite
+    an input (its RPC sidecars included, for the names in ``with_companions``) or another output.
+
+    ``outputs`` and ``inputs`` map a parameter's name, as the dialog shows it, to a path or paths
+    (see :func:`georay_qgis.file_safety.output_conflict`, the backend's own rule).
+    """
+    problem = output_conflict(outputs, inputs, with_companions)
+    if problem:
+        raise QgsProcessingException(problem)
 
 
 def option_value(options, index):

@@ -13,7 +13,7 @@ from qgis.core import (
 )
 
 from ..rpc_check import rpc_problem
-from .base import GeoRayAlgorithm, layer_path, number_outputs, require_file
+from .base import GeoRayAlgorithm, layer_path, number_outputs, refuse_overwrite, require_file
 
 # The backend's result numbers (georay gauge), given as algorithm outputs.
 NUMBERS = {
@@ -87,6 +87,7 @@ class GaugeDiagnosticsAlgorithm(GeoRayAlgorithm):
         views = [layer_path(layer) for layer in self.parameterAsLayerList(parameters, self.VIEWS, context)]
         height = parameters.get(self.HEIGHT)
         out_json = self.parameterAsFileOutput(parameters, self.OUTPUT_JSON, context)
+        refuse_overwrite({"gauge report": out_json}, {"view": views}, with_companions=("view",))
         args = gauge_args(views, out_json, None if height in (None, "") else self.parameterAsDouble(parameters, self.HEIGHT, context))
         outputs = self.run_backend(args, feedback, outputs=[out_json])
         require_file(out_json, "gauge report")

@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from qgis.core import (
+    QgsProcessingException,
     QgsProcessingOutputFile,
     QgsProcessingOutputMultipleLayers,
     QgsProcessingOutputRasterLayer,
@@ -84,6 +85,8 @@ class GenerateSyntheticSceneAlgorithm(GeoRayAlgorithm):
         size = parameters.get(self.SIZE)
         size = None if size in (None, "") else self.parameterAsInt(parameters, self.SIZE, context)
         out_dir = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
+        if Path(out_dir).exists() and not Path(out_dir).is_dir():
+            raise QgsProcessingException(f"Scene folder {out_dir} is a file, not a folder: give a new or empty folder.")
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         views = scene_views(out_dir, count)
         truth = str(Path(out_dir) / TRUTH_NAME)
@@ -100,7 +103,7 @@ class GenerateSyntheticSceneAlgorithm(GeoRayAlgorithm):
                 if isinstance(value, (str, int, float)):
                     feedback.pushInfo(f"{key}: {value}")
         group = ResultGroup(f"GeoRay synthetic {tier} seed {seed}")
-        load_on_completion(context, truth, StyledResult.create(DSM, "Truth DSM (m)", group, 10, with_hillshade=True))
+        load_on_completion(context, truth, StyledResult.create(DSM, "Truth DSM", group, 10, with_hillshade=True))
         for i, path in enumerate(views):
             load_on_completion(context, path, StyledResult.create(None, f"View {i}", group, 20 + i, visible=False))
         return {self.OUTPUT_FOLDER: out_dir, self.OUTPUT_VIEWS: views, self.OUTPUT_TRUTH_DSM: truth, self.OUTPUT_SCENE: scene}

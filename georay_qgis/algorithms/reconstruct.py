@@ -27,7 +27,7 @@ from qgis.core import (
 from .. import settings
 from ..rpc_check import rpc_problem
 from ..styles import DSM, SIGMA, ResultGroup, StyledResult, load_on_completion
-from .base import GeoRayAlgorithm, layer_path, option_value, require_file
+from .base import GeoRayAlgorithm, layer_path, option_value, refuse_overwrite, require_file
 
 MAX_VIEWS = 6  # the backend refuses more; checked here so the dialog says so before running
 DEVICES = [("auto", "auto (CUDA when the backend has it, else CPU)"), ("cpu", "CPU"), ("cuda", "CUDA GPU")]
@@ -44,6 +44,7 @@ def reconstruct_args(
     aoi_lonlat=None,
     aoi_file=None,
     resolution_m=None,
+    band=None,
     device=None,
     model=None,
     vertical_datum=None,
@@ -60,6 +61,7 @@ def reconstruct_args(
         aoi_lonlat: ``(min_lon, min_lat, max_lon, max_lat)`` degrees, or None.
         aoi_file: a GeoJSON polygon (EPSG:4326) instead of ``aoi_lonlat``.
         resolution_m: output cell size in metres; None = the backend's (the reference view's GSD).
+        band: image band to match, 1-based; None = the backend's (the first).
         device: ``auto``, ``cpu`` or ``cuda``; None = the backend's (auto).
         model: a model file; None = the backend's embedded default.
         vertical_datum: ``ellipsoid`` or ``egm96``; None = the backend's (the ellipsoid).
@@ -78,6 +80,8 @@ def reconstruct_args(
         args += ["--aoi-file", str(aoi_file)]
     if resolution_m is not None:
         args += ["--resolution", f"{float(resolution_m):g}"]
+    if band is not None:
+        args += ["--band", str(int(band))]
     if device:
         args += ["--device", device]
     if model:
@@ -135,6 +139,7 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
     RESOLUTION = "RESOLUTION"
     DEVICE = "DEVICE"
     MODEL = "MODEL"
+    BAND = "BAND"
     VERTICAL_DATUM = "VERTICAL_DATUM"
     SCHEDULER = "SCHEDULER"
     OUTPUT_DSM = "OUTPUT_DSM"
@@ -179,6 +184,11 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
             optional=True, fileFilter="Model files (*.safetensors *.pt *.pth);;All files (*)")
         model.setFlags(model.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(model)
+        band = QgsProcessingParameterNumber(
+            self.BAND, self.tr("Image band to match, the same in every view (1 = first; empty = the backend's default, 1)"),
+            QgsProcessingParameterNumber.Integer, None, True, 1)
+        band.setFlags(band.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        self.addParameter(band)
         self.addParameter(QgsProcessingParameterEnum(
             self.VERTICAL_DATUM, self.tr("Vertical datum of the heights (empty = the backend's default, the ellipsoid)"),
             [label for _, label in DATUMS], optional=True))
@@ -239,6 +249,7 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         aoi_lonlat, aoi_file = self._aoi(parameters, context)
         out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT_DSM, context)
         out_sigma = self.parameterAsOutputLayer(parameters, self.OUTPUT_SIGMA, context)
+        model = resolve_model(self.parameterAsFile(parameters, self.MODEL, context), settings.models_folder())
         args = reconstruct_args(
             views,
             out_dsm,
@@ -249,12 +260,15 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
             aoi_file=aoi_file,
             resolution_m=self.parameterAsDouble(parameters, self.RESOLUTION, context)
             if given(parameters, self.RESOLUTION) else None,
+            band=self.parameterAsInt(parameters, self.BAND, context) if given(parameters, self.BAND) else None,
             device=option_value(DEVICES, self.parameterAsEnum(parameters, self.DEVICE, context)),
-            model=resolve_model(self.parameterAsFile(parameters, self.MODEL, context), settings.models_folder()),
+            model=model,
             vertical_datum=option_value(DATUMS, self.parameterAsEnum(parameters, self.VERTICAL_DATUM, context))
             if given(parameters, self.VERTICAL_DATUM) else None,
             scheduler=(self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip() or None,
         )
+        refuse_overwrite({"DSM output": out_dsm, "σ output": out_sigma},
+                         {"view": views, "model file": model}, with_companions=("view",))
         for directory in {os.path.dirname(out_dsm), os.path.dirname(out_sigma)}:
             if directory:
                 os.makedirs(directory, exist_ok=True)

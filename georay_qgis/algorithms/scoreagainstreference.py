@@ -17,7 +17,7 @@ from qgis.core import (
 )
 
 from ..styles import ERROR, ResultGroup, StyledResult, load_on_completion
-from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, require_file
+from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, refuse_overwrite, require_file
 
 try:  # QGIS ≥ 3.22 has the parameter type; the build may still lack a point-cloud provider
     from qgis.core import QgsProcessingParameterPointCloudLayer
@@ -32,9 +32,9 @@ HEADLINE = {
     "abs_mae_m": "Abs. MAE (m)", "aln_mae_m": "Aln. MAE (m)", "reg": "Alignment accepted (Reg.)",
     "pag_c_2.5_pct": "PAG^c 2.5 m (%)", "pag_c_7.5_pct": "PAG^c 7.5 m (%)", "coverage_pct": "Coverage (%)",
     "rf_pct": "Relief fidelity RF (%)", "edge_mae_m": "MAE on height discontinuities (m)",
-    "nll": "Gaussian NLL", "cov68_pct": "Interval coverage 68.3 % (%)", "cov95_pct": "Interval coverage 95 % (%)",
-    "cov68_relief_pct": "Interval coverage 68.3 %, relief frame (%)",
-    "cov95_relief_pct": "Interval coverage 95 %, relief frame (%)", "ause_m": "AUSE (m)",
+    "nll": "Gaussian NLL", "cov68_pct": "Errors inside ±1σ (%)", "cov95_pct": "Errors inside ±1.96σ (%)",
+    "cov68_relief_pct": "Errors inside ±1σ, relief frame (%)",
+    "cov95_relief_pct": "Errors inside ±1.96σ, relief frame (%)", "ause_m": "AUSE (m)",
 }
 
 
@@ -111,7 +111,7 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         self.addParameter(QgsProcessingParameterRasterLayer(self.DSM, self.tr("DSM")))
-        self.addParameter(QgsProcessingParameterRasterLayer(self.SIGMA, self.tr("σ raster (optional)"), optional=True))
+        self.addParameter(QgsProcessingParameterRasterLayer(self.SIGMA, self.tr("σ raster"), optional=True))
         self.addParameter(QgsProcessingParameterRasterLayer(self.REFERENCE, self.tr("Reference DSM (raster layer)"), optional=True))
         if QgsProcessingParameterPointCloudLayer is not None:
             self.addParameter(QgsProcessingParameterPointCloudLayer(
@@ -176,9 +176,13 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         out_html = self.parameterAsFileOutput(parameters, self.OUTPUT_HTML, context)
         out_json = self.parameterAsFileOutput(parameters, self.OUTPUT_JSON, context)
         out_error = self.parameterAsOutputLayer(parameters, self.OUTPUT_ERROR, context)
+        sigma = layer_path(sigma_layer) if sigma_layer is not None else None
+        refuse_overwrite({"metrics JSON": out_json, "report": out_html, "error raster": out_error},
+                         {"DSM": dsm, "σ raster": sigma, "reference": references[0][1]},
+                         with_companions=("DSM", "σ raster", "reference"))
         args = score_args(
             dsm, references[0][1], out_json, out_html, out_error,
-            sigma=layer_path(sigma_layer) if sigma_layer is not None else None,
+            sigma=sigma,
             reference_crs=crs.authid() if crs.isValid() else None,
             reference_datum=option_value(REFERENCE_DATUMS, self.parameterAsEnum(parameters, self.REFERENCE_DATUM, context)) or None,
             dsm_datum=option_value(DSM_DATUMS, self.parameterAsEnum(parameters, self.DSM_DATUM, context)) or None,
@@ -191,6 +195,6 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         headline = metrics.get("headline") if isinstance(metrics, dict) else None
         feedback.pushInfo("Metrics:\n" + "\n".join(headline_lines(headline or metrics)))
         group = ResultGroup("GeoRay Score")
-        load_on_completion(context, out_error, StyledResult.create(ERROR, "Error DSM − reference (m)", group, 0), self.OUTPUT_ERROR)
+        load_on_completion(context, out_error, StyledResult.create(ERROR, "Error DSM − reference", group, 0), self.OUTPUT_ERROR)
         results = {self.OUTPUT_HTML: out_html, self.OUTPUT_JSON: out_json, self.OUTPUT_ERROR: out_error}
         return {**results, **number_outputs(headline, HEADLINE, output_name)}

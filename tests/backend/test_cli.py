@@ -1,6 +1,8 @@
 """The command line: sub-commands, the JSON-lines protocol, exit codes, atomic outputs."""
 
 import json
+import os
+import stat
 import subprocess
 import sys
 
@@ -9,7 +11,7 @@ import pytest
 from georay.cli import main
 from georay.io import atomic_output
 
-from .conftest import PAIR
+from .conftest import PAIR, RPC_FILES
 
 IMAGES = [str(PAIR / "img_01.tif"), str(PAIR / "img_02.tif")]
 
@@ -86,3 +88,67 @@ def test_sigterm_cancels_with_protocol_event(tmp_path):
     rest = proc.stdout.read()
     assert proc.wait(timeout=10) == 130
     assert _events(rest)[-1]["kind"] == "Cancelled"
+
+
+# --- argument errors are bad input too: exit code 2 and an error event naming the option -------
+
+@pytest.mark.parametrize("argv, needles", [
+    (["reconstruct", "--images", "a.tif", "b.tif", "--out-dsm", "d.tif", "--out-sigma", "s.tif", "--resolution", "abc"],
+     ("georay reconstruct", "--resolution", "'abc'")),
+    (["reconstruct", "--images", "a.tif", "b.tif", "--out-dsm", "d.tif", "--out-sigma", "s.tif", "--estimator", "magic"],
+     ("--estimator", "'magic'", "sweep")),
+    (["reconstruct", "--images", "a.tif", "b.tif", "--out-dsm", "d.tif"], ("required", "--out-sigma")),
+    (["score", "--out-json", "m.json", "--colour", "red"], ("georay score", "unrecognized", "--colour")),
+    (["no-such-command"], ("no-such-command",)),
+    ([], ("no command",)),
+])
+def test_argument_errors_end_in_an_error_event(argv, needles):
+    done = subprocess.run([sys.executable, "-m", "georay", *argv], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    events = _events(done.stdout)
+    assert events and events[-1]["event"] == "error" and events[-1]["kind"] == "BadInput", done.stdout + done.stderr
+    for needle in needles:
+        assert needle in events[-1]["message"]
+    assert "Traceback" not in done.stderr
+
+
+def test_argument_errors_on_a_terminal_get_argparse_usage(capsys):
+    code = main(["gauge", "--images", "a.tif", "--grid", "many", "--progress", "bar"])
+    err = capsys.readouterr()
+    assert code == 2 and err.out == ""
+    assert err.err.startswith("usage: georay gauge") and "georay gauge: error: argument --grid" in err.err
+
+
+# --- outputs get the permissions of any new file ----------------------------------------------
+
+def test_outputs_get_the_umask_permissions_not_mkstemps_0600(tmp_path, capsys):
+    old = os.umask(0o022)
+    try:
+        with atomic_output(tmp_path / "plain.json") as tmp:
+            tmp.write_text("{}")
+        assert main(["gauge", "--images", *IMAGES, "--grid", "5", "--out-json", str(tmp_path / "gauge.json"),
+                     "--progress", "json"]) == 0
+        os.umask(0o077)
+        with atomic_output(tmp_path / "private.json") as tmp:
+            tmp.write_text("{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "plain.json").st_mode) == 0o644
+    assert stat.S_IMODE(os.stat(tmp_path / "gauge.json").st_mode) == 0o644
+    assert stat.S_IMODE(os.stat(tmp_path / "private.json").st_mode) == 0o600
+
+
+# --- RPC files where images are expected --------------------------------------------------------
+
+def test_gauge_on_rpc_files_takes_the_image_size_from_the_rpc(tmp_path, capsys):
+    files = [str(PAIR / "rpc_01.xml"), str(RPC_FILES / "rpc_WV2.xml"), str(RPC_FILES / "JAX_068_001_RGB.json")]
+    code = main(["gauge", "--images", *files, "--grid", "7", "--out-json", str(tmp_path / "g.json"), "--progress", "json"])
+    events = _events(capsys.readouterr().out)
+    assert code == 0, events[-1]
+    notes = [e["message"] for e in events if e["event"] == "log" and "normalisation domain" in e["message"]]
+    assert len(notes) == 3 and notes[0].startswith("rpc_01.xml: no image given: size 1024 x 1024 px")
+    report = json.loads((tmp_path / "g.json").read_text())
+    # the crop's RPC (offsets of the full scene, scale of the crop) is sampled on its own domain:
+    # a constant datum shift is absorbed as well as from the image itself
+    assert report["views"][0]["summary"]["constant"]["residual_max_px"] < 1e-3
+    assert report["plane_residual_max_px"] < 2.0

@@ -274,3 +274,37 @@ def test_csv_with_projected_xy_and_no_crs_is_refused(scene):
     with pytest.raises(BadInput, match="--gcps-crs"):
         control_dsm(dsm, path, "h", tmp / "o.tif")
     assert not (tmp / "o.tif").exists()
+
+
+def test_three_points_fit_a_plane_by_least_squares_and_say_nothing_is_left_to_check_it(scene):
+    """The robust fit needs 5+ points for a plane: with 3 the fit is least squares, and says so;
+    3 points fit a plane exactly, so leave-one-out has no point to check it with, and says so."""
+    tmp, truth, x, y = scene
+    dsm = write_raster(tmp / "dsm.tif", truth + plane(x, y))
+    r, c = np.array([8, 20, 55]), np.array([10, 50, 30])
+    lon, lat = utm_to_lonlat(x[r, c], y[r, c], EPSG)
+    gcps = write_geojson(tmp / "three.geojson", lon, lat, truth[r, c])
+    code, events = _run_cli(["control", "--dsm", dsm, "--gcps", gcps, "--height-field", "h", "--mode", "affine",
+                             "--out", str(tmp / "out.tif"), "--report", str(tmp / "r.json")])
+    assert code == 0, events[-1]
+    logs = [e["message"] for e in events if e["event"] == "log"]
+    assert "fit: least-squares (the robust fit needs 5+ points for a plane; 3 given)" in logs
+    assert any("leave-one-out impossible" in m and "no point is left to check" in m for m in logs)
+    assert not any("robust fit" in m and "RMS" in m for m in logs)  # the summary names the fit used
+    report = json.load(open(tmp / "r.json"))
+    assert report["fit"] == "least-squares" and report["fit_requested"] == "robust"
+    assert report["fit_reason"] == "least-squares (the robust fit needs 5+ points for a plane; 3 given)"
+    assert "leave-one-out impossible" in report["loo_note"] and report["loo_rms_m"] is None
+    assert events[-1]["outputs"]["fit"] == "least-squares"
+    with rasterio.open(tmp / "out.tif") as src:
+        assert src.tags()["GEORAY_CONTROL_FIT"] == "least-squares"
+    # two points, a constant: the robust fit needs 3+
+    two = write_geojson(tmp / "two.geojson", lon[:2], lat[:2], truth[r[:2], c[:2]])
+    assert control_dsm(dsm, two, "h", tmp / "o2.tif", mode="scalar")["fit_reason"] == (
+        "least-squares (the robust fit needs 3+ points for a constant; 2 given)")
+    # five well-spread points: robust, as requested, and checked by leave-one-out
+    r5, c5 = _pick(5, seed=3)
+    lon5, lat5 = utm_to_lonlat(x[r5, c5], y[r5, c5], EPSG)
+    five = control_dsm(dsm, write_geojson(tmp / "five.geojson", lon5, lat5, truth[r5, c5]), "h", tmp / "o5.tif",
+                       mode="affine")
+    assert five["fit"] == "robust" and five["loo_note"] is None and five["loo_rms_m"] < 1e-3

@@ -10,6 +10,7 @@ import io
 import json
 import os
 from contextlib import redirect_stdout
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -399,3 +400,25 @@ def test_real_s2p_dsm_against_itself_moved_by_a_warped_sub_pixel_shift(tmp_path)
     assert abs(al["shift_m"]["east"] + 1.25) <= 0.125 and abs(al["shift_m"]["north"] - 0.75) <= 0.125
     assert al["shift_m"]["up"] == pytest.approx(-4.0, abs=0.05)
     assert result.metrics["aln"]["mae_m"] < 0.1 < 4.0 < result.metrics["abs"]["mae_m"]
+
+
+def test_garbage_with_a_las_signature_is_refused_at_once_by_its_header(tmp_path, truth):
+    """``LASF`` + 4000 random bytes used to hang laspy (a billion VLRs read past the end of the file,
+    memory growing by gigabytes); the header is now checked against the file first."""
+    import struct
+    import time
+
+    dsm = write_raster(tmp_path / "dsm.tif", truth)
+    garbage = tmp_path / "garbage.las"
+    garbage.write_bytes(b"LASF" + np.random.default_rng(0).bytes(4000))
+    t0 = time.monotonic()
+    _bad(tmp_path, ["--dsm", dsm, "--reference", str(garbage), "--reference-crs", f"EPSG:{EPSG}"],
+         "garbage.las", "not a valid LAS/LAZ file", "version")
+    assert time.monotonic() - t0 < 10.0
+    # a real header that promises more points than the file holds
+    good = Path(_write_laz(tmp_path / "ref.las", truth, f"EPSG:{EPSG}")).read_bytes()
+    inflated = bytearray(good)
+    struct.pack_into("<Q", inflated, 247, 10**12)
+    (tmp_path / "inflated.las").write_bytes(bytes(inflated))
+    _bad(tmp_path, ["--dsm", dsm, "--reference", str(tmp_path / "inflated.las")], "inflated.las", "1000000000000 points",
+         "do not fit")

@@ -27,6 +27,14 @@ def test_reconstruct_args_defaults_and_aoi_file(qgis_app):
         reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", aoi_lonlat=(0, 0, 1, 1), aoi_file="x")
 
 
+def test_reconstruct_args_pass_the_band_only_when_set(qgis_app):
+    from georay_qgis.algorithms.reconstruct import reconstruct_args
+
+    args = reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", band=2)
+    assert args == ["--images", "a.tif", "b.tif", "--band", "2", "--out-dsm", "d.tif", "--out-sigma", "s.tif"]
+    assert "--band" not in reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif")
+
+
 def test_resolve_model(tmp_path, qgis_app):
     from georay_qgis.algorithms.reconstruct import resolve_model
 

@@ -4,7 +4,7 @@ import pytest
 
 EXPECTED = {
     "reconstruct": ["VIEWS", "REFERENCE_VIEW", "AOI", "AOI_LAYER", "RESOLUTION", "DEVICE", "MODEL",
-                    "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA"],
+                    "BAND", "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA"],
     "applycontrol": ["DSM", "CONTROL_POINTS", "HEIGHT_FIELD", "MODE", "FIT", "OUTPUT", "OUTPUT_RESIDUALS", "OUTPUT_REPORT"],
     "scoreagainstreference": ["DSM", "SIGMA", "REFERENCE", "REFERENCE_POINTS", "REFERENCE_FILE", "REFERENCE_CRS",
                               "REFERENCE_DATUM", "DSM_DATUM", "CONTROL_K", "OUTPUT_HTML", "OUTPUT_JSON", "OUTPUT_ERROR"],
@@ -40,7 +40,7 @@ def test_expert_options_are_advanced(georay_provider):
     from qgis.core import QgsApplication, QgsProcessingParameterDefinition
 
     alg = QgsApplication.processingRegistry().createAlgorithmById("georay:reconstruct")
-    for name in ("MODEL", "SCHEDULER"):
+    for name in ("MODEL", "BAND", "SCHEDULER"):
         assert alg.parameterDefinition(name).flags() & QgsProcessingParameterDefinition.FlagAdvanced
 
 

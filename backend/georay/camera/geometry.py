@@ -26,6 +26,26 @@ def convergence_angle_deg(angles_a, angles_b) -> float:
     return float(np.degrees(np.arccos(np.clip(np.dot(va, vb), -1.0, 1.0))))
 
 
+def footprint_overlap(rings) -> float:
+    """The share of the smallest footprint that every footprint covers.
+
+    Args:
+        rings: footprints, each an [N + 1, 2] (lon, lat) degrees ring (:meth:`RPCModel.footprint`).
+
+    Returns:
+        1 when every view sees all of the smallest footprint, 0 when they see no common ground.
+        Areas are in square degrees: the ratio of two areas a few tens of km apart is the same.
+    """
+    from shapely.geometry import Polygon
+
+    polygons = [Polygon(r).buffer(0) for r in rings]
+    common = polygons[0]
+    for p in polygons[1:]:
+        common = common.intersection(p)
+    smallest = min(p.area for p in polygons)
+    return float(common.area / smallest) if smallest > 0 else 0.0
+
+
 def view_geometry(models: list[RPCModel], sizes: list[tuple[int, int]], height_m: float,
                   names: list[str] | None = None, reference: int = 0) -> dict:
     """Geometry report of N views at a ground height.
@@ -41,7 +61,8 @@ def view_geometry(models: list[RPCModel], sizes: list[tuple[int, int]], height_m
     Returns:
         JSON-ready dict: per view its footprint ring (lon, lat), centre, zenith/azimuth at the
         image centre, ground sample distance; per pair the convergence angle, base-to-height
-        ratio and disparity rate at the reference image centre.
+        ratio, disparity rate at the reference image centre and footprint overlap
+        (:func:`footprint_overlap`); ``overlap``: the share of the smallest footprint all views see.
     """
     names = names or [f"view_{i}" for i in range(len(models))]
     views = []
@@ -80,8 +101,10 @@ def view_geometry(models: list[RPCModel], sizes: list[tuple[int, int]], height_m
             "base_to_height": float(2.0 * np.tan(np.radians(conv) / 2.0)),
             "disparity_rate_px_per_m": float(rho),
             "disparity_direction_px_per_m": [float(dq[0]), float(dq[1])],
+            "overlap": footprint_overlap([ref["footprint_lonlat"], view["footprint_lonlat"]]),
         })
-    return {"height_m": float(height_m), "reference": ref["name"], "views": views, "pairs": pairs}
+    return {"height_m": float(height_m), "reference": ref["name"], "views": views, "pairs": pairs,
+            "overlap": footprint_overlap([v["footprint_lonlat"] for v in views])}
 
 
 def footprints_geojson(report: dict) -> dict:

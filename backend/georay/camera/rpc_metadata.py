@@ -57,7 +57,7 @@ def parse_gdal_rpc(md: Mapping, source: str = "RPC metadata") -> dict[str, Any]:
         value = md[key]
         try:
             arr = np.array([float(v) for v in (value.split() if isinstance(value, str) else value)])
-        except ValueError:
+        except (ValueError, TypeError):
             raise InvalidRPCError(f"{source}: {key} holds a value that is not a number") from None
         if arr.size != 20:
             raise InvalidRPCError(f"{source}: {key} has {arr.size} coefficients, RPC00B needs 20")
@@ -65,8 +65,8 @@ def parse_gdal_rpc(md: Mapping, source: str = "RPC metadata") -> dict[str, Any]:
 
     fields = {name: coeffs(key) for name, key in COEFFICIENT_KEYS.items()}
     fields.update({name: num(key) for name, key in NUMBER_KEYS.items()})
-    fields["err_bias"] = float(md["ERR_BIAS"].split()[0]) if "ERR_BIAS" in md else -1.0
-    fields["err_rand"] = float(md["ERR_RAND"].split()[0]) if "ERR_RAND" in md else -1.0
+    fields["err_bias"] = num("ERR_BIAS") if "ERR_BIAS" in md else -1.0
+    fields["err_rand"] = num("ERR_RAND") if "ERR_RAND" in md else -1.0
     return fields
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from georay.camera.rpc import RPCModel
 from georay.camera.sidecars import rpc_sidecar, sidecar_names_text
 from georay.errors import BadInput, InvalidRPCError, NoRPCError, UnsupportedRPCFormat
+from georay.io import atomic_output
 
 FORMATS_UNDERSTOOD = (
     "GeoTIFF or other GDAL raster with RPC metadata, .RPB, _RPC.TXT, Pleiades/SPOT DIMAP XML, "
@@ -29,6 +30,8 @@ FORMATS_UNDERSTOOD = (
 )
 
 _RASTER_SUFFIXES = {".tif", ".tiff", ".ntf", ".nitf", ".jp2", ".vrt", ".img", ".j2k"}
+#: endings of the files :func:`load_rpc` reads as RPC files, not as images
+RPC_FILE_SUFFIXES = (".xml", ".json", ".rpb", ".txt")
 
 
 def load_rpc(path: str | os.PathLike) -> RPCModel:
@@ -60,6 +63,58 @@ def load_rpc(path: str | os.PathLike) -> RPCModel:
     if suffix == ".txt":
         return RPCModel.from_gdal_dict(parse_key_value_text(_read_text(path)), source=str(path))
     return _from_raster(path)
+
+
+def cameras_and_sizes(paths, log=None) -> tuple[list[RPCModel], list[tuple[int, int]]]:
+    """The camera and (width, height) px of each view, images or RPC files (:func:`view_extent`).
+
+    ``log(message)`` is told where a size came from when it is not an image's.
+    """
+    models, sizes = [], []
+    for path in paths:
+        model, width, height, note = view_extent(path, load_rpc(path))
+        if note and log is not None:
+            log(f"{Path(path).name}: {note}")
+        models.append(model)
+        sizes.append((width, height))
+    return models, sizes
+
+
+def view_extent(path: str | os.PathLike, model: RPCModel) -> tuple[RPCModel, int, int, str | None]:
+    """The camera and size of a view given as an image, or as an RPC file without its image.
+
+    An image gives its raster size. An RPC file alone gives its normalisation domain, the
+    image window it was fitted on: SAMP_OFF ± SAMP_SCALE by LINE_OFF ± LINE_SCALE (the whole
+    image, 2·SAMP_OFF by 2·LINE_OFF, for a vendor's full-scene RPC). The camera returned then
+    counts pixels from the domain's first column and row, a translation that changes no
+    difference of image positions.
+
+    Returns:
+        (camera, width px, height px, a note saying where the size came from, or None for an image).
+
+    Raises:
+        BadInput: an image GDAL cannot open.
+    """
+    import dataclasses
+
+    path = Path(path)
+    if path.suffix.lower() not in RPC_FILE_SUFFIXES:
+        import rasterio
+        from rasterio.errors import RasterioIOError
+
+        try:
+            with rasterio.open(path) as ds:
+                return model, ds.width, ds.height, None
+        except RasterioIOError as exc:
+            raise BadInput(f"{path}: cannot read the image size ({exc})") from None
+    width, height = max(1, round(2 * abs(model.col_scale))), max(1, round(2 * abs(model.row_scale)))
+    first_col, first_row = model.col_off - abs(model.col_scale), model.row_off - abs(model.row_scale)
+    if abs(first_col) >= 1 or abs(first_row) >= 1:
+        model = dataclasses.replace(model, col_off=model.col_off - first_col, row_off=model.row_off - first_row,
+                                    inverse=None, _cache={})
+    note = (f"no image given: size {width} x {height} px taken from the RPC's normalisation domain "
+            "(SAMP_OFF ± SAMP_SCALE, LINE_OFF ± LINE_SCALE)")
+    return model, width, height, note
 
 
 def _read_text(path: Path) -> str:
@@ -192,8 +247,11 @@ def _from_dimap(root, path: Path) -> RPCModel:
     for key in ("LAT_OFF", "LAT_SCALE", "LONG_OFF", "LONG_SCALE", "HEIGHT_OFF", "HEIGHT_SCALE",
                 "LINE_SCALE", "SAMP_SCALE"):
         md[key] = _text(valid, key, path)
-    md["LINE_OFF"] = repr(float(_text(valid, "LINE_OFF", path)) - 1.0)
-    md["SAMP_OFF"] = repr(float(_text(valid, "SAMP_OFF", path)) - 1.0)
+    for key in ("LINE_OFF", "SAMP_OFF"):
+        try:
+            md[key] = repr(float(_text(valid, key, path)) - 1.0)
+        except ValueError:
+            raise InvalidRPCError(f"{path}: <{key}> = {_text(valid, key, path)!r} is not a number") from None
     err = inv.find("ERR_BIAS_ROW")
     if err is not None and err.text:
         md["ERR_BIAS"] = err.text.strip()
@@ -263,13 +321,13 @@ def _from_json(path: Path) -> RPCModel:
     for gdal_key, key in keys.items():
         if key not in rpc:
             raise InvalidRPCError(f"{path}: rpc.{key} is missing (truncated or incomplete RPC)")
-        value = rpc[key]
-        md[gdal_key] = " ".join(repr(float(v)) for v in value) if isinstance(value, list) else repr(float(value))
+        value = rpc[key]  # numbers are checked (and refused by name) by from_gdal_dict
+        md[gdal_key] = value if isinstance(value, list) else str(value)
     return RPCModel.from_gdal_dict(md, source=str(path))
 
 
 def write_rpb(model: RPCModel, path: str | os.PathLike) -> Path:
-    """Write a model as a ``.RPB`` file (the DigitalGlobe / GDAL text form)."""
+    """Write a model as a ``.RPB`` file (the DigitalGlobe / GDAL text form), atomically."""
     md = model.to_gdal_dict()
 
     def block(key):
@@ -289,5 +347,6 @@ def write_rpb(model: RPCModel, path: str | os.PathLike) -> Path:
         "END_GROUP = IMAGE", "END;",
     ]
     path = Path(path)
-    path.write_text("\n".join(lines) + "\n")
+    with atomic_output(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
     return path

@@ -25,15 +25,25 @@ class View:
         path: the image file.
         rpc: its camera (full-image GDAL pixel coordinates).
         width, height: image size in pixels.
+        band: the band read, 1-based.
+        count: the image's number of bands.
     """
 
     path: str
     rpc: RPCModel
     width: int
     height: int
+    band: int = 1
+    count: int = 1
 
     @classmethod
-    def open(cls, path: str) -> View:
+    def open(cls, path: str, band: int = 1) -> View:
+        """Open an image with its RPC camera, to read ``band`` (1-based).
+
+        Raises:
+            BadInput: no such file, not an image, or no such band (naming the file and ``--band``).
+            NoRPCError: the image carries no RPC camera.
+        """
         import rasterio
         from rasterio.errors import RasterioIOError
 
@@ -49,30 +59,33 @@ class View:
             raise BadInput(f"{path}: GDAL cannot open this file as an image") from None
         if count < 1:
             raise BadInput(f"{path}: the image has no band")
+        if not 1 <= band <= count:
+            has = f"{count} bands (1..{count})" if count > 1 else "only 1 band"
+            raise BadInput(f"--band {band}: {path} has {has}: choose a band every view has")
         try:
             rpc = load_rpc(p)
         except NoRPCError as exc:
             raise NoRPCError(f"{exc}. GeoRay needs each view's RPC camera") from None
-        return cls(str(p), rpc, width, height)
+        return cls(str(p), rpc, width, height, band, count)
 
     def read(self, col0: int, row0: int, width: int, height: int) -> np.ndarray:
-        """[height, width] float32 pixels of band 1; zero outside the image."""
+        """[height, width] float32 pixels of the view's band; zero outside the image."""
         import rasterio
         from rasterio.windows import Window
 
         with rasterio.open(self.path) as ds:
-            data = ds.read(1, window=Window(col0, row0, width, height), boundless=True, fill_value=0,
+            data = ds.read(self.band, window=Window(col0, row0, width, height), boundless=True, fill_value=0,
                            out_dtype="float32")
         return data
 
     def read_decimated(self, factor: int) -> np.ndarray:
-        """The whole image reduced by an integer factor (GDAL average resampling / overviews)."""
+        """The view's band, whole, reduced by an integer factor (GDAL average resampling / overviews)."""
         import rasterio
         from rasterio.enums import Resampling
 
         h, w = self.height // factor, self.width // factor
         with rasterio.open(self.path) as ds:
-            data = ds.read(1, out_shape=(h, w), resampling=Resampling.average, out_dtype="float32",
+            data = ds.read(self.band, out_shape=(h, w), resampling=Resampling.average, out_dtype="float32",
                            window=rasterio.windows.Window(0, 0, w * factor, h * factor))
         return data
 
@@ -97,9 +110,61 @@ def common_footprint(views: list[View], h: float):
         if not area.is_empty and area.geom_type == "MultiPolygon":
             area = max(area.geoms, key=lambda g: g.area)
         else:
-            names = ", ".join(Path(v.path).name for v in views)
-            raise BadInput(f"the views do not overlap on the ground ({names}): choose images of the same area")
+            raise no_overlap(views)
     return area
+
+
+def reachable_footprint(view: View, h_lo: float, h_hi: float):
+    """The ground (shapely Polygon, lon/lat) a view sees at some height in [h_lo, h_hi] metres.
+
+    A pixel's ground point moves (nearly) linearly along its ray with the height, so the convex
+    hull of the footprints at both ends and the middle holds every footprint between them.
+    """
+    from shapely.geometry import MultiPoint
+
+    rings = [view.rpc.footprint(view.width, view.height, h) for h in (h_lo, 0.5 * (h_lo + h_hi), h_hi)]
+    return MultiPoint(np.vstack(rings)).convex_hull
+
+
+def check_common_ground(views: list[View], aoi, h_lo: float, h_hi: float):
+    """Refuse, from the RPCs alone, views with no common ground and an area of interest outside it.
+
+    Conservative: refuses only what no height in [h_lo, h_hi] (the RPC height range) could
+    make work; the precise check at the terrain height comes after the sweep
+    (:func:`common_footprint`).
+
+    Args:
+        views: the views.
+        aoi: ``(minlon, minlat, maxlon, maxlat)`` degrees, or None.
+        h_lo, h_hi: the height range, metres above the ellipsoid.
+
+    Returns:
+        The (lon, lat) polygon some height of the range shows to every view.
+    """
+    from shapely.geometry import box
+
+    area = reachable_footprint(views[0], h_lo, h_hi)
+    for v in views[1:]:
+        area = area.intersection(reachable_footprint(v, h_lo, h_hi))
+    if area.is_empty or area.area < 1e-12:
+        raise no_overlap(views, f" at any height of the RPC range ({h_lo:.0f} .. {h_hi:.0f} m)")
+    if aoi is not None and not box(*aoi).intersects(area):
+        raise aoi_outside(aoi)
+    return area
+
+
+def no_overlap(views: list[View], where: str = "") -> BadInput:
+    """The error for views that see no common ground."""
+    names = ", ".join(Path(v.path).name for v in views)
+    return BadInput(f"the views do not overlap on the ground{where} ({names}): choose images of the same area "
+                    "(see 'georay geometry')")
+
+
+def aoi_outside(aoi) -> BadInput:
+    """The error for an area of interest outside the views' common footprint."""
+    box_text = ",".join(f"{v:g}" for v in aoi)
+    return BadInput(f"the area of interest {box_text} (--aoi / --aoi-file, lon/lat degrees) lies outside the area "
+                    "all views see: choose an area inside their common footprint (see 'georay geometry --out-geojson')")
 
 
 def parse_aoi(aoi: str | None, aoi_file: str | None) -> tuple[float, float, float, float] | None:

@@ -43,6 +43,8 @@ def run(args, reporter) -> dict:
         raise BadInput(f"--model {model}: no such model file")
     if args.write and not Path(args.write).resolve().parent.is_dir():
         raise BadInput(f"--write {args.write}: folder {Path(args.write).parent} does not exist")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise BadInput(f"--out {args.out} is a file, not a folder: give a folder for the calibration tiles")
     if args.samples < 1:
         raise BadInput(f"--samples {args.samples}: need at least 1 pixel per tile")
     reporter.progress(0.0, "calibration tiles")

@@ -31,6 +31,7 @@ def run(args, reporter) -> dict:
 
     from georay.errors import BadInput
     from georay.evaluation.validation import compare_models
+    from georay.io import write_text
     from georay.synth.tiers import get_tier
 
     tier = get_tier(args.tier).name
@@ -43,7 +44,7 @@ def run(args, reporter) -> dict:
     means = compare_models(args.models, args.tiles, tier, args.seeds, args.size, log=reporter.log)
     outputs = {"means": means}
     if args.out:
-        Path(args.out).write_text(json.dumps({"seeds": args.seeds, "tier": tier, "means": means}, indent=1))
+        write_text(args.out, json.dumps({"seeds": args.seeds, "tier": tier, "means": means}, indent=1))
         outputs["json"] = str(args.out)
     reporter.progress(1.0, "done")
     return outputs

@@ -37,12 +37,13 @@ def run(args, reporter) -> dict:
     from georay.errors import BadInput
     from georay.evaluation.control import control_dsm
     from georay.evaluation.report import write_json
+    from georay.io import refuse_overwrite
 
     for option, value in (("--out", args.out), ("--report", args.report)):
         if value and not Path(value).resolve().parent.is_dir():
             raise BadInput(f"{option} {value}: folder {Path(value).parent} does not exist")
-    if Path(args.out).resolve() == Path(args.dsm).resolve():
-        raise BadInput(f"--out {args.out} is the input DSM: choose another file")
+    refuse_overwrite({"--out": args.out, "--report": args.report}, {"--dsm": args.dsm, "--gcps": args.gcps},
+                     with_companions=("--dsm",))
     reporter.progress(0.0, "control")
     report = control_dsm(args.dsm, args.gcps, args.height_field, args.out, mode=args.mode, gcps_crs=args.gcps_crs,
                          gcps_datum=args.gcps_datum, layer=args.gcps_layer, fit=args.fit,
@@ -60,6 +61,9 @@ def run(args, reporter) -> dict:
         "loo_rms_m": report["loo_rms_m"],
         "left_out": len(report["left_out"]),
         "rejected": report["rejected"],
+        "fit": report["fit"],
+        "fit_reason": report["fit_reason"],
+        "loo_note": report["loo_note"],
     }
     if args.report:
         write_json(args.report, report)

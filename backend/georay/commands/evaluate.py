@@ -37,6 +37,8 @@ def run(args, reporter) -> dict:
     from georay.synth.tiers import HELD_OUT_SEED, get_tier
 
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder: give a folder for the tiles and the results")
     outputs = {"json": str(out / "results.json"), "markdown": str(out / "results.md")}
     if args.render_only:
         if not (out / "results.json").is_file():

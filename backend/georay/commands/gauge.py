@@ -18,20 +18,15 @@ def add_arguments(p):
 
 
 def run(args, reporter):
-    import rasterio
-
     from georay.camera.gauge import gauge_report
-    from georay.camera.rpc_readers import load_rpc
+    from georay.camera.rpc_readers import cameras_and_sizes
     from georay.errors import BadInput
-    from georay.io import atomic_output
+    from georay.io import atomic_output, refuse_overwrite
 
     if args.grid < 3:
         raise BadInput(f"--grid {args.grid}: need at least 3 points per side to fit a linear bias")
-    models, sizes = [], []
-    for path in args.images:
-        models.append(load_rpc(path))
-        with rasterio.open(path) as ds:
-            sizes.append((ds.width, ds.height))
+    refuse_overwrite({"--out-json": args.out_json}, {"--images": args.images}, with_companions=("--images",))
+    models, sizes = cameras_and_sizes(args.images, reporter.log)
     heights = [args.height if args.height is not None else m.h_off for m in models]
     reporter.progress(0.2, "gauge residuals")
     report = gauge_report(models, sizes, heights, names=[Path(p).name for p in args.images], n=args.grid)

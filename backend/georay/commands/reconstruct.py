@@ -24,6 +24,8 @@ def add_arguments(p):
     aoi.add_argument("--aoi-file", default=d("aoi_file"), help="area of interest: a GeoJSON polygon")
     p.add_argument("--resolution", dest="resolution_m", type=float, metavar="M", default=d("resolution_m"),
                    help="output cell size in metres (default: the reference view's ground sample distance)")
+    p.add_argument("--band", type=int, metavar="N", default=d("band"),
+                   help=f"image band to match, 1-based, the same in every view (default {d('band')})")
     p.add_argument("--device", default=d("device"), help=f"auto (CUDA when available), cpu or cuda (default {d('device')})")
     p.add_argument("--model", default=d("model"), help="model file (default: the embedded GeoRay model)")
     p.add_argument("--vertical-datum", choices=VERTICAL_DATUMS, default=d("vertical_datum"),

@@ -50,11 +50,31 @@ def _check_outputs(args) -> None:
             raise BadInput(f"--out-error {target}: folder {target.parent} does not exist")
 
 
+def _refuse_overwrite(args, tiles=(), error_files=()) -> None:
+    """No output may be an input (a DSM, σ, reference, the tile list) or another output."""
+    from georay.io import refuse_overwrite
+
+    inputs = {"--dsm": args.dsm, "--sigma": args.sigma, "--reference": args.reference, "--tiles": args.tiles}
+    for key in ("dsm", "sigma", "reference"):
+        inputs[f"--tiles {key}"] = [t[key] for t in tiles if t[key]]
+    outputs = {"--out-json": args.out_json, "--out-html": args.out_html}
+    outputs.update({"--out-error": args.out_error} if not args.tiles else {
+        f"--out-error {Path(p).name}": str(p) for p in error_files})
+    refuse_overwrite(outputs, inputs, with_companions=tuple(inputs))
+
+
+def _error_name(tile: dict) -> str:
+    """The error raster of one tile in the ``--out-error`` folder."""
+    return f"{tile['method']}_{tile['tile']}_error.tif".replace("/", "_")
+
+
 def _write_error(path, error, grid, tags) -> None:
     import numpy as np
 
+    from georay.evaluation.report import ERROR_RANGE_TAG, error_range_m
     from georay.io import NODATA, write_geotiff
 
+    tags = {**tags, ERROR_RANGE_TAG: f"{error_range_m(error):g}"}  # the report's and QGIS' colour range
     write_geotiff(path, error.astype(np.float32), grid.crs, grid.transform, nodata=NODATA, tags=tags,
                   band_descriptions=["DSM - reference"], units="metre")
 
@@ -71,6 +91,8 @@ def run(args, reporter) -> dict:
     if args.k < 0:
         raise BadInput(f"--k must be a number of control points ≥ 0, not {args.k}")
     _check_outputs(args)
+    if not args.tiles:
+        _refuse_overwrite(args)
     return _run_tiles(args, reporter) if args.tiles else _run_single(args, reporter)
 
 
@@ -107,6 +129,7 @@ def _run_tiles(args, reporter) -> dict:
     from georay.evaluation.summary import summarize_tiles
 
     tiles = read_tiles(args.tiles)
+    _refuse_overwrite(args, tiles, [Path(args.out_error) / _error_name(t) for t in tiles] if args.out_error else [])
     rows, details, errors = [], [], []
     for i, t in enumerate(tiles):
         reporter.progress(0.9 * i / len(tiles), f"tile {t['tile']}")
@@ -117,8 +140,7 @@ def _run_tiles(args, reporter) -> dict:
         rows.append({"method": t["method"], "tile": t["tile"], "k": args.k, **headline(result.metrics)})
         details.append({"method": t["method"], "tile": t["tile"], "metrics": result.metrics, "inputs": inputs})
         if args.out_error:
-            name = f"{t['method']}_{t['tile']}_error.tif".replace("/", "_")
-            errors.append((Path(args.out_error) / name, result.error, grid))
+            errors.append((Path(args.out_error) / _error_name(t), result.error, grid))
     summary = summarize_tiles(rows)
     reporter.progress(0.9, "report")
     inputs = {"tiles": str(args.tiles), "reference_crs": args.reference_crs, "reference_datum": args.reference_datum,

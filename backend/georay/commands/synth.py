@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 NAME = "synth"
 HELP = "make a synthetic satellite tile: RPC views, truth DSM, per-view truth heights, scene.json"
 
@@ -41,9 +44,36 @@ def parse_float(value, option: str) -> float | None:
         raise BadInput(f"{option} {value!r} is not a number") from None
 
 
+#: names a scene folder holds (:mod:`georay.synth.scene`), with GDAL's side-cars
+SCENE_NAMES = re.compile(r"((truth_)?view_\d+\.tif|truth_dsm\.tif)(\.aux\.xml|\.ovr)?|scene\.json")
+
+
+def check_scene_folder(out, option: str = "--out") -> None:
+    """Refuse to write a scene where it could overwrite what is not a GeoRay scene.
+
+    Accepted: a new or empty folder, one that holds a previous scene (its ``scene.json``, or only
+    the names a scene has), whose files are replaced. Refused: a path that is a file, or a folder
+    holding other files (someone's images, a DSM), named in the message.
+    """
+    from georay.errors import BadInput
+    from georay.synth.scene import SCENE_FILE
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"{option} {out} is a file, not a folder: give a new or empty folder for the scene")
+    if not out.is_dir() or (out / SCENE_FILE).is_file():
+        return
+    foreign = sorted(p.name for p in out.iterdir() if not p.name.startswith(".") and not SCENE_NAMES.fullmatch(p.name))
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+        raise BadInput(f"{option} {out} already holds files that are not a GeoRay scene ({shown}): "
+                       "give a new or empty folder, so that nothing there is overwritten")
+
+
 def run(args, reporter):
     from georay.synth import make_scene
 
+    check_scene_folder(args.out)
     scene = make_scene(
         args.tier, parse_int(args.seed, "--seed"), parse_int(args.size, "--size"), parse_int(args.views, "--views"),
         args.out, bias_px=parse_float(args.bias_px, "--bias-px"),
@@ -53,8 +83,6 @@ def run(args, reporter):
 
 def tile_outputs(out_dir, scene: dict) -> dict:
     """The result event's outputs for one tile: paths and the headline geometry."""
-    from pathlib import Path
-
     out = Path(out_dir)
     return {
         "out": str(out), "scene": str(out / "scene.json"), "truth_dsm": str(out / "truth_dsm.tif"),

@@ -42,7 +42,7 @@ def run(args, reporter):
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from pathlib import Path
 
-    from georay.commands.synth import parse_int
+    from georay.commands.synth import check_scene_folder, parse_int
     from georay.errors import BadInput
     from georay.synth.scene import check_inputs
     from georay.synth.tiers import HELD_OUT_SEED, seed_range
@@ -54,6 +54,8 @@ def run(args, reporter):
     if workers < 1:
         raise BadInput(f"--workers {workers}: need at least 1")
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder: give a new or existing folder for the tiles")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -61,6 +63,8 @@ def run(args, reporter):
     if not os.access(out, os.W_OK | os.X_OK):
         raise BadInput(f"--out {out}: the folder is not writable; choose another one")
     dirs = {s: out / f"{tier}_{s}" for s in seeds}
+    for tile_dir in dirs.values():
+        check_scene_folder(tile_dir, "--out tile folder")
     t0 = time.monotonic()
     done: dict[int, float] = {}
     reporter.progress(0.0, f"{len(seeds)} tiles")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 NAME = "train"
 HELP = "train the GeoRay network on synthetic tiles (training seeds, below the held-out ones) from a JSON configuration"
 
@@ -16,12 +18,29 @@ def add_arguments(parser) -> None:
                         help="device (overrides the configuration; auto = CUDA when available)")
 
 
+#: what a run writes into its output folder (:func:`georay.training.train.train`)
+RUN_FILES = ("model.safetensors", "latest.json", "train_log.jsonl")
+
+
+def check_out_dir(out_dir, config, init=None) -> None:
+    """Refuse an output folder that is a file, or whose run files would overwrite the configuration or ``init``."""
+    from georay.errors import BadInput
+    from georay.io import refuse_overwrite
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out} is a file, not a folder: give a folder for the checkpoints and the model")
+    refuse_overwrite({f"--out {name}": str(out / name) for name in RUN_FILES},
+                     {"--config": config, "init (in --config)": init})
+
+
 def run(args, reporter) -> dict:
     from georay.training.train import TrainConfig, train
 
     cfg = TrainConfig.from_file(args.config)
     if args.out:
         cfg.out_dir = args.out
+    check_out_dir(cfg.out_dir, args.config, cfg.init)
     if args.data:
         cfg.data = list(args.data)
     if args.steps:

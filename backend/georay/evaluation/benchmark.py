@@ -17,6 +17,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from georay.io import write_text
+
 #: method rows: name → (estimator, fusion, datum) of :class:`georay.reconstruct.pipeline.ReconstructJob`
 METHODS = {
     "GeoRay": ("network", None, None),
@@ -105,7 +107,7 @@ def _method_rows(out: Path, tier: str, seed: int, name: str, truth: Path, model,
         log(f"{tier} {seed} {name}: FAILED {exc}")
         return [{**label, "k": 0, "error": str(exc)}]
     if info is not None:
-        (rec / "reconstruct.json").write_text(json.dumps(info, indent=1))
+        write_text(rec / "reconstruct.json", json.dumps(info, indent=1))
     rows = []
     for k in BUDGETS:
         scored = dsm
@@ -142,10 +144,10 @@ def summarize(rows: list[dict], tiers) -> dict:
 def write_results(out, rows: list[dict], summary: dict, model: str, seeds: str, size: int) -> str:
     """Write ``results.json`` and ``results.md`` into ``out``; returns the markdown."""
     out = Path(out)
-    (out / "results.json").write_text(json.dumps({"rows": rows, "summary": summary, "model": model,
+    write_text(out / "results.json", json.dumps({"rows": rows, "summary": summary, "model": model,
                                                   "seeds": seeds, "size": size}, indent=1))
     md = render_markdown(summary, seeds, size, model, rows)
-    (out / "results.md").write_text(md)
+    write_text(out / "results.md", md)
     return md
 
 
@@ -153,7 +155,7 @@ def rerender(out) -> str:
     """Rewrite ``out/results.md`` from ``out/results.json`` (after a change of the tables' layout)."""
     saved = json.loads((Path(out) / "results.json").read_text())
     md = render_markdown(saved["summary"], saved["seeds"], saved["size"], saved["model"], saved["rows"])
-    (Path(out) / "results.md").write_text(md)
+    write_text(Path(out) / "results.md", md)
     return md
 
 

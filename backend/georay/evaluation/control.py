@@ -10,7 +10,7 @@ RMS distance from it, in the DSM's CRS, for conditioning). The corrected DSM is 
   spread of the points ≥ :data:`WELL_SPREAD_RATIO`); it falls back to scalar otherwise, and says so.
 - Rank-deficient designs are refused with the reason and what would work: affine needs ≥ 3
   points not on one line (minor/major spread ≥ :data:`COLLINEAR_RATIO`) and not all on one spot.
-- Points off the DSM or on nodata are reported and left out.
+- Points off the DSM or on nodata are reported and left out (:func:`georay.evaluation.control_points.sample_dsm`).
 - ``robust`` fitting (the default of :func:`control_dsm`) gives blunders zero weight and
   reports them; ``least-squares`` weighs every point alike.
 - Per point: the residual after correction and the leave-one-out error (the point predicted by
@@ -28,10 +28,9 @@ import json
 import numpy as np
 
 from georay.errors import BadInput
-from georay.evaluation.control_points import points_on_grid, read_points
+from georay.evaluation.control_points import left_out_points, points_on_grid, read_points, sample_dsm
 from georay.evaluation.crs import parse_crs, resolve_datum
 from georay.evaluation.reference import read_raster
-from georay.evaluation.resample import bilinear
 from georay.grid import Grid, crs_label
 
 MODES = ("auto", "scalar", "affine")
@@ -64,6 +63,7 @@ class Correction:
     crs: str
     fit: str = "least-squares"
     weights: tuple = ()  # per point, 0 for a rejected blunder (robust fit); empty for least squares
+    fit_reason: str = ""  # the fit used and why, e.g. least squares where the robust fit lacks points
 
     def __call__(self, x, y) -> np.ndarray:
         """Δ(x, y) in metres at CRS coordinates x, y (arrays of one shape)."""
@@ -171,7 +171,7 @@ def fit_correction(x: np.ndarray, y: np.ndarray, d: np.ndarray, mode: str, crs: 
     started from the median difference, scale 1.4826·MAD of the residuals but at least
     :data:`ROBUST_MIN_SIGMA_M`) gives a blunder — a point on a DSM spike, a mistyped height —
     zero weight once its residual exceeds :data:`TUKEY_C` scales; it needs two redundant points
-    (3 for scalar, 5 for affine) and is least squares below that.
+    (3 for scalar, 5 for affine) and is least squares below that, as ``fit_reason`` says.
 
     Args:
         x, y: [N] CRS coordinates; d: [N] metres.
@@ -187,12 +187,17 @@ def fit_correction(x: np.ndarray, y: np.ndarray, d: np.ndarray, mode: str, crs: 
         design = np.ones((len(x), 1))
     else:
         design = np.stack([np.ones_like(x), (x - x0) / scale, (y - y0) / scale], axis=1)
-    w = np.ones(len(x))
-    if fit == "robust" and len(x) >= design.shape[1] + 2:
+    w, used, reason = np.ones(len(x)), fit, f"{fit} (requested)"
+    if fit == "robust" and len(x) < design.shape[1] + 2:
+        used = "least-squares"
+        reason = (f"least-squares (the robust fit needs {design.shape[1] + 2}+ points for "
+                  f"{'a plane' if mode == 'affine' else 'a constant'}; {len(x)} given)")
+    elif fit == "robust":
         w = _tukey_weights(design, d)
     sol = _weighted_solve(design, d, w)
     coef = tuple(float(v) for v in np.concatenate([sol, np.zeros(3 - sol.size)]))
-    return Correction(mode, coef, (x0, y0), scale, crs, fit, tuple(float(v) for v in w) if fit == "robust" else ())
+    weights = tuple(float(v) for v in w) if used == "robust" else ()
+    return Correction(mode, coef, (x0, y0), scale, crs, used, weights, reason)
 
 
 def _weighted_solve(design: np.ndarray, d: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -234,29 +239,6 @@ def leave_one_out(x, y, d, mode, crs, fit: str = "least-squares") -> list:
     return out
 
 
-def sample_dsm(dsm: np.ndarray, grid: Grid, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, list]:
-    """DSM heights at CRS points: bilinear where the 2×2 neighbours are valid, else the containing cell.
-
-    Returns:
-        ([N] metres, NaN where unusable; [N] status ``"ok"``, ``"off the DSM"`` or ``"on nodata"``).
-    """
-    row, col = grid.rowcol(x, y)
-    values = bilinear(dsm, row, col)
-    r = np.floor(row + 0.5).astype(int)
-    c = np.floor(col + 0.5).astype(int)
-    status = []
-    for i in range(len(x)):
-        if not (0 <= r[i] < grid.height and 0 <= c[i] < grid.width):
-            values[i] = np.nan
-            status.append("off the DSM")
-        elif not np.isfinite(values[i]):
-            values[i] = dsm[r[i], c[i]]
-            status.append("ok" if np.isfinite(values[i]) else "on nodata")
-        else:
-            status.append("ok")
-    return values, status
-
-
 def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "auto", gcps_crs=None,
                 gcps_datum: str | None = None, layer: str | None = None, log=None, fit: str = "robust") -> dict:
     """Fit the correction from control points and write the corrected DSM (atomically).
@@ -294,7 +276,7 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     px, py, h, src_datum = points_on_grid(points, dsm.grid, gcps_datum, dsm_datum)
     values, status = sample_dsm(dsm.data, dsm.grid, px, py)
     used = np.array([s == "ok" for s in status])
-    left_out = _left_out(points.ids, px, py, status, log)
+    left_out = left_out_points(points.ids, px, py, status, log)
     if not used.any():
         raise BadInput(f"none of the {len(status)} points of {gcps_path} is usable (off the DSM or on nodata): "
                        "add points inside the DSM's valid area or check --gcps-crs")
@@ -309,6 +291,7 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     table = _point_table(ids, x, y, h[used], values[used], d, residual, loo, weight, log)
     inlier = weight > 0
     loo_defined = [v for v in loo if v is not None]
+    checks = _fit_checks(correction, fit, len(x), loo_defined, log)
     report = {
         "dsm": str(dsm_path),
         "gcps": str(gcps_path),
@@ -320,7 +303,8 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         "mode_reason": why,
         "correction": correction.to_dict(),
         "k": int(used.sum()),
-        "fit": fit,
+        "fit_requested": fit,
+        **checks,
         "points": table,
         "left_out": left_out,
         "rejected": [row["id"] for row in table if row["rejected"]],
@@ -337,13 +321,16 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     return report
 
 
-def _left_out(ids: list, px: np.ndarray, py: np.ndarray, status: list, log) -> list[dict]:
-    """The points :func:`sample_dsm` could not use, each logged as a warning."""
-    left_out = [{"id": ids[i], "x": float(px[i]), "y": float(py[i]), "reason": status[i]}
-                for i in range(len(status)) if status[i] != "ok"]
-    for p in left_out:
-        log(f"control point {p['id']} left out: {p['reason']} ({p['x']:.2f}, {p['y']:.2f})", "warning")
-    return left_out
+def _fit_checks(correction: Correction, requested: str, n: int, loo_defined: list, log) -> dict:
+    """The report's ``fit``, ``fit_reason`` and ``loo_note``; a fallback or an unchecked fit is logged."""
+    shape = "a plane" if correction.mode == "affine" else "a constant"
+    loo_note = None if loo_defined else (
+        f"leave-one-out impossible: {n} point(s) fit {shape} exactly, so no point is left to check the "
+        "correction with; add points to check it")
+    log(f"fit: {correction.fit_reason}", "info" if correction.fit == requested else "warning")
+    if loo_note:
+        log(loo_note, "warning")
+    return {"fit": correction.fit, "fit_reason": correction.fit_reason, "loo_note": loo_note}
 
 
 def _point_table(ids, x, y, h, values, d, residual, loo, weight, log) -> list[dict]:

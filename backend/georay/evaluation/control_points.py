@@ -4,7 +4,8 @@ GeoPackage is read with sqlite3 and the GeoPackage binary geometry header (OGC 1
 §2.1.3); GeoJSON as RFC 7946 (WGS84 lon/lat unless a ``crs`` member says otherwise); CSV with
 ``x,y``, ``lon,lat``, ``longitude,latitude`` or ``easting,northing`` columns. Heights are metres
 in the attribute the caller names. :func:`points_on_grid` brings them into a DSM's CRS
-(pyproj) and vertical datum; :mod:`georay.evaluation.control` fits the correction.
+(pyproj) and vertical datum, :func:`sample_dsm` reads the DSM under them;
+:mod:`georay.evaluation.control` fits the correction.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from georay.camera.geodesy import convert_heights, transform_xy
 from georay.errors import BadInput
 from georay.evaluation.crs import parse_crs
+from georay.evaluation.resample import bilinear
 from georay.grid import Grid
 
 
@@ -256,3 +258,35 @@ def gpkg_point(blob: bytes, what: str) -> tuple[float, float]:
         raise BadInput(f"{what}: geometry type {gtype} is not a Point")
     x, y = struct.unpack(order + "dd", wkb[5:21])
     return x, y
+
+
+def sample_dsm(dsm: np.ndarray, grid: Grid, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, list]:
+    """DSM heights at CRS points: bilinear where the 2×2 neighbours are valid, else the containing cell.
+
+    Returns:
+        ([N] metres, NaN where unusable; [N] status ``"ok"``, ``"off the DSM"`` or ``"on nodata"``).
+    """
+    row, col = grid.rowcol(x, y)
+    values = bilinear(dsm, row, col)
+    r = np.floor(row + 0.5).astype(int)
+    c = np.floor(col + 0.5).astype(int)
+    status = []
+    for i in range(len(x)):
+        if not (0 <= r[i] < grid.height and 0 <= c[i] < grid.width):
+            values[i] = np.nan
+            status.append("off the DSM")
+        elif not np.isfinite(values[i]):
+            values[i] = dsm[r[i], c[i]]
+            status.append("ok" if np.isfinite(values[i]) else "on nodata")
+        else:
+            status.append("ok")
+    return values, status
+
+
+def left_out_points(ids: list, px: np.ndarray, py: np.ndarray, status: list, log) -> list[dict]:
+    """The points :func:`sample_dsm` could not use, each logged as a warning."""
+    left_out = [{"id": ids[i], "x": float(px[i]), "y": float(py[i]), "reason": status[i]}
+                for i in range(len(status)) if status[i] != "ok"]
+    for p in left_out:
+        log(f"control point {p['id']} left out: {p['reason']} ({p['x']:.2f}, {p['y']:.2f})", "warning")
+    return left_out

@@ -9,6 +9,7 @@ on a perfectly level patch (water, flat roofs).
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 import numpy as np
@@ -101,12 +102,13 @@ def pick_control_points(truth_path, k: int, seed: int) -> tuple[list[dict], str]
 
 def write_points_csv(points: list[dict], path) -> Path:
     """Control points as a CSV that ``georay control`` reads (columns id, x, y, height_m)."""
-    path = Path(path)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["id", "x", "y", "height_m"])
-        writer.writeheader()
-        writer.writerows(points)
-    return path
+    from georay.io import write_text
+
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=["id", "x", "y", "height_m"])
+    writer.writeheader()
+    writer.writerows(points)
+    return write_text(path, text.getvalue())
 
 
 def evaluation_reference(scene_dir, out_path, shrink_m: float = 5.0) -> Path:

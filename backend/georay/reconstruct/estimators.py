@@ -8,12 +8,10 @@ pixel (``stride`` reference pixels apart). Workers build each one once from its 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
-from georay.embedded import default_model_path
-from georay.errors import BadInput
+from georay.reconstruct.job import model_file
 
 
 class NetworkEstimator:
@@ -29,10 +27,7 @@ class NetworkEstimator:
     def __init__(self, model_path: str | None, device: str, fusion=None, datum=None, calibrate=True):
         from georay.model.checkpoint import load_model, resolve_device
 
-        path = Path(model_path) if model_path else default_model_path()
-        if not path.is_file():
-            raise BadInput(f"model file {path} not found: give --model PATH, or reinstall GeoRay (the embedded "
-                           "default ships inside the georay package, in georay/embedded/)")
+        path = model_file(model_path)
         self.device = resolve_device(device)
         self.model, self.info = load_model(path, self.device)
         self.stride = self.model.stride

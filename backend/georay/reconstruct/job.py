@@ -6,9 +6,11 @@ this module imports neither torch nor rasterio.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from georay.embedded import default_model_path
 from georay.errors import BadInput
 
 MAX_VIEWS = 6
@@ -28,6 +30,7 @@ class ReconstructJob:
         aoi: area of interest ``"minlon,minlat,maxlon,maxlat"`` degrees, or None.
         aoi_file: area of interest as a GeoJSON polygon file, or None.
         resolution_m: output cell size, metres; None = the reference view's ground sample distance.
+        band: the image band to match, 1-based, the same in every view.
         device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         model: model file; None = the embedded default (:func:`georay.embedded.default_model_path`).
         vertical_datum: heights above the WGS84 ellipsoid or EGM96 geoid heights.
@@ -49,6 +52,7 @@ class ReconstructJob:
     aoi: str | None = None
     aoi_file: str | None = None
     resolution_m: float | None = None
+    band: int = 1
     device: str = "auto"
     model: str | None = None
     vertical_datum: str = "ellipsoid"
@@ -76,13 +80,30 @@ def job_default(name: str):
 
 
 def check_job(job: ReconstructJob) -> None:
-    """Refuse a job that cannot run, saying which option to change.
+    """Refuse a job that cannot run, saying which option to change (from the arguments alone, instantly).
 
     Raises:
         BadInput: too few or too many views, a reference index out of range, an unknown datum
-            or estimator, a missing output folder, one file for both outputs, or a window and
+            or estimator, a resolution that is not a positive number, a band below 1, a missing
+            model file, a missing output folder, one file for both outputs, or a window and
             overlap that do not tile.
     """
+    _check_views(job)
+    if job.vertical_datum not in VERTICAL_DATUMS:
+        raise BadInput(f"--vertical-datum {job.vertical_datum!r}: choose {' or '.join(VERTICAL_DATUMS)}")
+    if job.estimator not in ESTIMATORS:
+        raise BadInput(f"--estimator {job.estimator!r}: choose {' or '.join(ESTIMATORS)}")
+    _check_numbers(job)
+    if job.estimator == "network":
+        model_file(job.model)
+    _check_outputs(job)
+    from georay.io import refuse_overwrite  # no output may be an input (a view, its RPC file, the model)
+
+    refuse_overwrite({"--out-dsm": job.out_dsm, "--out-sigma": job.out_sigma},
+                     {"--images": job.images, "--model": job.model, "--aoi-file": job.aoi_file}, ("--images",))
+
+
+def _check_views(job: ReconstructJob) -> None:
     n = len(job.images)
     if n < 2:
         raise BadInput(f"Reconstruct needs at least two views of the same area; got {n}")
@@ -90,15 +111,36 @@ def check_job(job: ReconstructJob) -> None:
         raise BadInput(f"Reconstruct takes at most {MAX_VIEWS} views; got {n}: choose the best-converging ones")
     if not 0 <= job.reference_view < n:
         raise BadInput(f"--reference-view {job.reference_view} is not an index of the {n} views (0..{n - 1})")
-    if job.vertical_datum not in VERTICAL_DATUMS:
-        raise BadInput(f"--vertical-datum {job.vertical_datum!r}: choose {' or '.join(VERTICAL_DATUMS)}")
-    if job.estimator not in ESTIMATORS:
-        raise BadInput(f"--estimator {job.estimator!r}: choose {' or '.join(ESTIMATORS)}")
+
+
+def _check_numbers(job: ReconstructJob) -> None:
+    res = job.resolution_m
+    if res is not None and not (math.isfinite(res) and res > 0):
+        raise BadInput(f"--resolution {res:g}: the output cell size must be a positive number of metres; "
+                       "leave it out for the reference view's ground sample distance")
+    if job.band < 1:
+        raise BadInput(f"--band {job.band}: bands are numbered from 1 (the first band)")
+    if job.window_px < MIN_WINDOW_PX or job.overlap_px < 0 or job.overlap_px >= job.window_px // 2:
+        raise BadInput(f"--window {job.window_px} / --overlap {job.overlap_px}: need window ≥ {MIN_WINDOW_PX} "
+                       "and 0 ≤ overlap < window / 2")
+
+
+def model_file(model: str | None) -> Path:
+    """The network's model file: ``model``, or the embedded default when None.
+
+    Raises:
+        BadInput: the file does not exist (checked before torch is imported; loading comes later).
+    """
+    path = Path(model) if model else default_model_path()
+    if not path.is_file():
+        raise BadInput(f"model file {path} not found: give --model PATH, or reinstall GeoRay (the embedded "
+                       "default ships inside the georay package, in georay/embedded/)")
+    return path
+
+
+def _check_outputs(job: ReconstructJob) -> None:
     for out in (job.out_dsm, job.out_sigma):
         if not Path(out).parent.exists():
             raise BadInput(f"output folder {Path(out).parent} does not exist: create it or choose another path")
     if Path(job.out_dsm).resolve() == Path(job.out_sigma).resolve():
         raise BadInput("--out-dsm and --out-sigma must be two different files")
-    if job.window_px < MIN_WINDOW_PX or job.overlap_px < 0 or job.overlap_px >= job.window_px // 2:
-        raise BadInput(f"--window {job.window_px} / --overlap {job.overlap_px}: need window ≥ {MIN_WINDOW_PX} "
-                       "and 0 ≤ overlap < window / 2")

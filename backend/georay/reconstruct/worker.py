@@ -42,6 +42,7 @@ class WindowTask:
     cells: tuple[int, int, int, int]  # output cells (row0, col0, rows, cols) this window may touch
     overlap_px: int
     torch_threads: int | None = None
+    band: int = 1  # the image band read, 1-based
 
 
 @dataclass
@@ -65,8 +66,8 @@ def run_window(task: WindowTask) -> WindowResult:
         torch.set_num_threads(task.torch_threads)
     est = make_estimator(task.estimator)
     wins = _source_windows(task)
-    ref_img = View(task.ref_path, task.ref_rpc, 0, 0).read(*task.window)
-    src_imgs = [View(p, rpc, 0, 0).read(*x) for p, rpc, x in zip(task.src_paths, task.src_rpcs, wins)]
+    ref_img = View(task.ref_path, task.ref_rpc, 0, 0, task.band).read(*task.window)
+    src_imgs = [View(p, rpc, 0, 0, task.band).read(*x) for p, rpc, x in zip(task.src_paths, task.src_rpcs, wins)]
     height, sigma = est(ref_img, src_imgs, task.ref_rpc, task.src_rpcs, task.window, wins, task.bracket)
     dsm, sig, wcell = _grid_window(task, height, sigma, est.stride)
     got = np.isfinite(dsm) & np.isfinite(sig) & np.isfinite(wcell) & (wcell > 0)

@@ -1,0 +1,1 @@
+../backend/georay/file_safety.py
