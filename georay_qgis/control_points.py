@@ -1,8 +1,15 @@
-"""The "GeoRay control points" layer: a labelled memory point layer that Apply Control reads.
+"""The "GeoRay control points" layer: a labelled point layer that Apply Control reads.
 
 Fields: ``id`` (text), ``height_m`` (metres, in the DSM's vertical datum), ``sigma_m`` (the
 point's own 1-sigma uncertainty, metres) and ``source`` (``typed`` or ``sampled from <layer>``).
+
+The layer starts in memory; :func:`keep_control_points` moves it into a GeoPackage (beside the
+project file, or in :data:`UNSAVED_PROJECTS_FOLDER` while the project is unsaved) when its first
+point is added, so that the points are kept and load back with the project.
 """
+
+import time
+from pathlib import Path
 
 from qgis.core import (
     QgsCoordinateTransform,
@@ -16,6 +23,7 @@ from qgis.core import (
     QgsSingleSymbolRenderer,
     QgsTextBufferSettings,
     QgsTextFormat,
+    QgsVectorFileWriter,
     QgsVectorLayer,
     QgsVectorLayerSimpleLabeling,
 )
@@ -23,6 +31,8 @@ from qgis.PyQt.QtCore import QVariant
 from qgis.PyQt.QtGui import QColor
 
 CONTROL_POINTS_LAYER_NAME = "GeoRay control points"
+GPKG_LAYER = "control_points"
+UNSAVED_PROJECTS_FOLDER = Path.home() / "GeoRay" / "control_points"
 HEIGHT_FIELD = "height_m"
 FIELDS = (("id", QVariant.String), (HEIGHT_FIELD, QVariant.Double), ("sigma_m", QVariant.Double), ("source", QVariant.String))
 LABEL_EXPRESSION = "\"id\" || ': ' || format_number(\"height_m\", 2) || ' m'"
@@ -78,10 +88,43 @@ def control_points_layer(project=None, crs=None, create=True):
     return layer
 
 
+def control_points_file(project, folder=UNSAVED_PROJECTS_FOLDER):
+    """A new GeoPackage path for ``project``'s control points: ``<project>_georay_control_points.gpkg``
+    beside a saved project, else ``control_points_<date>_<time>.gpkg`` in ``folder``."""
+    if project.fileName():
+        where, stem = Path(project.fileName()).parent, f"{Path(project.fileName()).stem}_georay_control_points"
+    else:
+        where, stem = Path(folder), f"control_points_{time.strftime('%Y%m%d_%H%M%S')}"
+    path, n = where / f"{stem}.gpkg", 2
+    while path.exists():  # never write into another layer's file
+        path, n = where / f"{stem}_{n}.gpkg", n + 1
+    return path
+
+
+def keep_control_points(layer, project, folder=UNSAVED_PROJECTS_FOLDER):
+    """Write the memory layer ``layer`` to a GeoPackage (:func:`control_points_file`) and switch it
+    onto the file: same layer, style and place in the legend. Returns the file's path.
+
+    Raises:
+        OSError: the GeoPackage could not be written (the layer stays in memory).
+    """
+    path = control_points_file(project, folder)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    options = QgsVectorFileWriter.SaveVectorOptions()
+    options.driverName, options.layerName = "GPKG", GPKG_LAYER
+    error, message, _, _ = QgsVectorFileWriter.writeAsVectorFormatV3(layer, str(path), project.transformContext(), options)
+    if error != QgsVectorFileWriter.NoError:
+        raise OSError(f"could not write the control points to {path}: {message}")
+    layer.setDataSource(f"{path}|layername={GPKG_LAYER}", layer.name(), "ogr")
+    if not layer.isValid():
+        raise OSError(f"the control points were written to {path}, but QGIS cannot open that file")
+    return path
+
+
 def next_point_id(layer):
-    """``GCP<n>`` with n one more than the largest number already used."""
+    """``GCP<n>`` with n one more than the largest number already used in ``layer`` (None: GCP1)."""
     numbers = [0]
-    for feature in layer.getFeatures():
+    for feature in layer.getFeatures() if layer is not None else ():
         text = str(feature["id"] or "")
         if text.upper().startswith("GCP") and text[3:].isdigit():
             numbers.append(int(text[3:]))

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from qgis.core import QgsApplication
+from qgis.core import QgsApplication, QgsProject
 from qgis.PyQt.QtGui import QIcon
 from qgis.PyQt.QtWidgets import QAction
 
@@ -30,12 +30,16 @@ class GeoRayPlugin:
         if self.iface is None:
             return
         from .maptool import ControlPointTool
+        from .styles import watch_hillshade_twins
 
+        watch_hillshade_twins(QgsProject.instance())  # a reopened project's DSMs take their hillshades along
         canvas = self.iface.mapCanvas()
         self.action = QAction(QIcon(str(TOOL_ICON)), "GeoRay control points", self.iface.mainWindow())
         self.action.setCheckable(True)
         self.action.setToolTip("GeoRay control points: click the map to add a point with its height")
-        self.tool = ControlPointTool(canvas, notify=lambda text: self.iface.messageBar().pushWarning("GeoRay", text))
+        bar = self.iface.messageBar()
+        self.tool = ControlPointTool(canvas, notify=lambda text: bar.pushWarning("GeoRay", text),
+                                     inform=lambda text: bar.pushInfo("GeoRay", text))
         self.tool.setAction(self.action)
         self.action.triggered.connect(lambda: canvas.setMapTool(self.tool))
         self.iface.addToolBarIcon(self.action)

@@ -189,7 +189,7 @@ def make_demo(shots, work):
     """DSM, σ, reference and views for the demo; returns a dict of layers (missing ones None)."""
     import processing
     from processing.tools import dataobjects
-    from qgis.core import QgsProject, QgsRasterLayer
+    from qgis.core import QgsRasterLayer
 
     from georay_qgis.styles import DSM, ResultGroup, StyledResult
 
@@ -227,7 +227,6 @@ def make_demo(shots, work):
                 .postProcessLayer(layer, dataobjects.createContext(), None)
             found["dsm"] = layer
             shots.note("(the DSM shown is the S2P DSM of the Pleiades pair, a stand-in until Reconstruct runs)")
-    QgsProject.instance().setCrs(found["dsm"].crs())
     return found
 
 
@@ -259,9 +258,10 @@ def sweep_baseline(shots, work, views):
     return layers
 
 
-def place_control_points(iface, shots, where_layer, height_layer):
+def place_control_points(iface, shots, where_layer, height_layer, work):
     """Click the canvas with the control-point tool over ``where_layer``; heights sampled from
-    ``height_layer`` under each click (the scene's truth plays the analyst's survey)."""
+    ``height_layer`` under each click (the scene's truth plays the analyst's survey). The points
+    are kept in a GeoPackage under ``work`` (the project is unsaved)."""
     from qgis.core import QgsPointXY
 
     from georay_qgis.control_points import control_points_layer
@@ -274,16 +274,35 @@ def place_control_points(iface, shots, where_layer, height_layer):
     for fx, fy in spots:
         point = QgsPointXY(extent.xMinimum() + fx * extent.width(), extent.yMaximum() - fy * extent.height())
 
-        def ask(default_id, preview):
+        def ask(default_id, preview, click):
             return HeightAnswer(default_id, 0.1, reference_layer=height_layer)
 
-        tool = ControlPointTool(canvas, ask=ask)
+        tool = ControlPointTool(canvas, ask=ask, inform=shots.log, folder=work / "control_points")
         feature = tool.add_point_at(point)
         if feature is not None:
             added.append(feature)
     layer = control_points_layer(create=False)
     shots.log(f"{len(added)} control points placed")
     return layer
+
+
+def shoot_control_dialog(iface, shots, dsm):
+    """The control-point dialog as a click on the DSM opens it: where, which DSM, datum, no height yet."""
+    from qgis.core import QgsPointXY, QgsProject
+
+    from georay_qgis.maptool import HeightDialog, describe_click, sample_height
+
+    canvas = iface.mapCanvas()
+    extent = canvas.mapSettings().layerExtentToOutputExtent(dsm, dsm.extent())
+    point = QgsPointXY(extent.xMinimum() + 0.42 * extent.width(), extent.yMaximum() - 0.4 * extent.height())
+    crs, context = canvas.mapSettings().destinationCrs(), QgsProject.instance().transformContext()
+    dialog = HeightDialog("GCP6", lambda raster: sample_height(raster, point, crs, context),
+                          describe_click(QgsProject.instance(), point, crs), iface.mainWindow())
+    dialog.resize(560, dialog.sizeHint().height())
+    dialog.show()
+    shots.save(dialog, "02b_control_point_dialog.png",
+               "the control-point dialog: the click's coordinates, the DSM under it and its vertical datum; no default height (OK waits for one); only non-GeoRay rasters offered for sampling")
+    dialog.close()
 
 
 def shoot_settings(shots):
@@ -335,7 +354,7 @@ def run_inside(out):
             if dock.objectName() == "Browser":
                 dock.hide()
             if dock.objectName() == "Layers":
-                window.resizeDocks([dock], [360], Qt.Horizontal)
+                window.resizeDocks([dock], [450], Qt.Horizontal)
             if dock.objectName() == "ProcessingToolbox" or dock.windowTitle() == "Processing Toolbox":
                 dock.show()
                 search = [w for w in dock.findChildren(object) if w.metaObject().className() == "QgsFilterLineEdit"]
@@ -352,12 +371,14 @@ def run_inside(out):
         shots.save(dialog, "01_reconstruct_dialog.png", "the Reconstruct dialog: views, reference view, AOI, resolution, device, datum, outputs")
         dialog.close()
 
-        points = place_control_points(iface, shots, dsm, demo["reference"] or dsm)
+        shots.log(f"project CRS after the first result: {QgsProject.instance().crs().authid()}")
+        points = place_control_points(iface, shots, dsm, demo["reference"] or dsm, work)
         dsm_group = QgsProject.instance().layerTreeRoot().findLayer(dsm.id()).parent().name()
         show_only(dsm_group)
         render(iface, dsm.extent())
         shots.save(window, "02_dsm_and_control_points.png",
-                   "main window: DSM with its elevation ramp (2–98 % cut) over the hillshade, grouped; the labelled control points; the GeoRay toolbar button and toolbox")
+                   "main window: DSM with its elevation ramp, the hillshade multiplied over it only, grouped; the labelled control points; the GeoRay toolbar button and toolbox")
+        shoot_control_dialog(iface, shots, dsm)
 
         if demo["sigma"] is not None:
             set_visible(demo["sigma"], True)
@@ -376,9 +397,9 @@ def run_inside(out):
                     tab.setCurrentIndex(1)
             shots.save(dialog, "04_apply_control_log.png", "Apply Control after its run: the backend's progress and the residual table in the log")
             dialog.close()
-            show_only("GeoRay Apply Control")
-            render(iface)
-            shots.save(window, "04b_dsm_corrected.png", "the DSM after Apply Control, styled like its input, in its own group")
+            render(iface)  # no show_only: loading the run hides the earlier ones by itself
+            shots.save(window, "04b_dsm_corrected.png",
+                       "two runs loaded: the DSM after Apply Control drawn alone (same height colours as its input), the earlier run's group unchecked")
 
         if backend_has("score")[0] and demo["reference"] is not None and demo["dsm"] is not demo["reference"]:
             dialog, results = run_in_dialog("georay:scoreagainstreference", {

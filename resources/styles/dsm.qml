@@ -82,5 +82,5 @@
     <rasterresampler maxOversampling="2"/>
     <resamplingStage>resamplingFilter</resamplingStage>
   </pipe>
-  <blendMode>6</blendMode>
+  <blendMode>0</blendMode>
 </qgis>

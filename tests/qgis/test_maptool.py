@@ -36,6 +36,17 @@ def reference_layer(tmp_path, qgis_app):
     return layer
 
 
+@pytest.fixture()
+def tool_for(canvas, tmp_path):
+    """``tool_for(ask, **kwargs)``: a control-point tool keeping unsaved projects' points under tmp_path."""
+    from georay_qgis.maptool import ControlPointTool
+
+    def make(ask, **kwargs):
+        return ControlPointTool(canvas, ask=ask, folder=tmp_path / "kept", **kwargs)
+
+    return make
+
+
 def click(tool, canvas, x, y, button=None):
     from qgis.gui import QgsMapMouseEvent
     from qgis.PyQt.QtCore import QEvent, QPoint, Qt
@@ -49,23 +60,23 @@ def features(layer):
     return sorted(layer.getFeatures(), key=lambda f: f.id())
 
 
-def test_typed_heights_land_at_the_clicked_coordinates(canvas):
+def test_typed_heights_land_at_the_clicked_coordinates(canvas, tool_for):
     from georay_qgis.control_points import CONTROL_POINTS_LAYER_NAME, control_points_layer
-    from georay_qgis.maptool import ControlPointTool, HeightAnswer
+    from georay_qgis.maptool import HeightAnswer
 
     asked = []
 
-    def ask(default_id, preview):
+    def ask(default_id, preview, where):
         asked.append(default_id)
         return HeightAnswer(default_id, 0.25, height_m=2300.0 + len(asked))
 
-    tool = ControlPointTool(canvas, ask=ask)
+    tool = tool_for(ask)
     canvas.setMapTool(tool)
     first = click(tool, canvas, 50, 60)
     second = click(tool, canvas, 300, 220)
     layer = control_points_layer(create=False)
     assert layer is not None and layer.name() == CONTROL_POINTS_LAYER_NAME
-    assert layer.fields().names() == ["id", "height_m", "sigma_m", "source"]
+    assert layer.fields().names() == ["fid", "id", "height_m", "sigma_m", "source"]  # kept in a GeoPackage
     got = features(layer)
     assert [f["id"] for f in got] == ["GCP1", "GCP2"] == asked
     assert [f["height_m"] for f in got] == [2301.0, 2302.0]
@@ -80,17 +91,17 @@ def test_typed_heights_land_at_the_clicked_coordinates(canvas):
     assert QgsProject.instance().layerTreeRoot().children()[0].layerId() == layer.id()  # on top of the legend
 
 
-def test_sampled_height_comes_from_the_reference_under_the_click(canvas, reference_layer):
+def test_sampled_height_comes_from_the_reference_under_the_click(canvas, reference_layer, tool_for):
     from georay_qgis.control_points import control_points_layer
-    from georay_qgis.maptool import ControlPointTool, HeightAnswer
+    from georay_qgis.maptool import HeightAnswer
 
     previews = []
 
-    def ask(default_id, preview):
+    def ask(default_id, preview, where):
         previews.append(preview(reference_layer))
         return HeightAnswer("tower", 0.05, reference_layer=reference_layer)
 
-    tool = ControlPointTool(canvas, ask=ask)
+    tool = tool_for(ask)
     where = click(tool, canvas, 120, 90)
     (feature,) = features(control_points_layer(create=False))
     col, row = int(where.x() - 500000.0), int(4000000.0 - where.y())
@@ -100,17 +111,17 @@ def test_sampled_height_comes_from_the_reference_under_the_click(canvas, referen
     assert feature["id"] == "tower" and feature["source"] == "sampled from lidar DSM"
 
 
-def test_sampling_in_another_canvas_crs(canvas, reference_layer):
+def test_sampling_in_another_canvas_crs(canvas, reference_layer, tool_for):
     from qgis.core import QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsProject, QgsRectangle
 
     from georay_qgis.control_points import control_points_layer
-    from georay_qgis.maptool import ControlPointTool, HeightAnswer
+    from georay_qgis.maptool import HeightAnswer
 
     wgs84 = QgsCoordinateReferenceSystem("EPSG:4326")
     to_wgs84 = QgsCoordinateTransform(QgsCoordinateReferenceSystem("EPSG:32631"), wgs84, QgsProject.instance())
     canvas.setDestinationCrs(wgs84)
     canvas.setExtent(to_wgs84.transformBoundingBox(QgsRectangle(500000.0, 3999900.0, 500100.0, 4000000.0)))
-    tool = ControlPointTool(canvas, ask=lambda i, p: HeightAnswer(i, 0.1, reference_layer=reference_layer))
+    tool = tool_for(lambda i, p, w: HeightAnswer(i, 0.1, reference_layer=reference_layer))
     where = click(tool, canvas, 200, 150)
     (feature,) = features(control_points_layer(create=False))
     utm = to_wgs84.transform(where, QgsCoordinateTransform.ReverseTransform)
@@ -119,29 +130,30 @@ def test_sampling_in_another_canvas_crs(canvas, reference_layer):
     assert feature.geometry().asPoint().x() == pytest.approx(where.x())
 
 
-def test_nodata_cancel_and_right_click_add_nothing(canvas, reference_layer):
+def test_nodata_cancel_and_right_click_add_nothing(canvas, reference_layer, tool_for):
     from qgis.PyQt.QtCore import Qt
 
     from georay_qgis.control_points import control_points_layer
-    from georay_qgis.maptool import ControlPointTool, HeightAnswer
+    from georay_qgis.maptool import HeightAnswer
 
     messages = []
-    tool = ControlPointTool(canvas, ask=lambda i, p: HeightAnswer(i, 0.1, reference_layer=reference_layer),
-                            notify=messages.append)
+    tool = tool_for(lambda i, p, w: HeightAnswer(i, 0.1, reference_layer=reference_layer), notify=messages.append)
     click(tool, canvas, 390, 150)  # x ≈ 500097: the nodata strip
     assert messages and "No height under the click in 'lidar DSM'" in messages[0]
-    tool.ask = lambda i, p: None
+    tool.ask = lambda i, p, w: None
     click(tool, canvas, 100, 100)
-    tool.ask = lambda i, p: HeightAnswer(i, 0.1, height_m=1.0)
+    tool.ask = lambda i, p, w: HeightAnswer(i, 0.1, height_m=1.0)
     click(tool, canvas, 100, 100, Qt.RightButton)
-    assert control_points_layer(create=False).featureCount() == 0
+    assert control_points_layer(create=False) is None  # nothing asked for a layer yet
 
 
 def test_height_dialog_answers(canvas, reference_layer):
     from georay_qgis.maptool import HeightDialog
 
     dialog = HeightDialog("GCP7", lambda layer: 1234.5 if layer is reference_layer else None)
-    dialog.height.setValue(88.25)
+    assert dialog.height.text() == "" and not dialog.ok_button.isEnabled()  # no default height: Enter adds nothing
+    dialog.height.setText("88.25")
+    assert dialog.ok_button.isEnabled()
     answer = dialog.answer()
     assert (answer.point_id, answer.height_m, answer.reference_layer) == ("GCP7", 88.25, None)
     dialog.sampled.setChecked(True)
@@ -154,15 +166,15 @@ def test_height_dialog_answers(canvas, reference_layer):
     assert not dialog.ok_button.isEnabled()
 
 
-def test_apply_control_reads_the_tool_layer(canvas, tmp_path, run_alg):
+def test_apply_control_reads_the_tool_layer(canvas, tmp_path, run_alg, tool_for):
     from .conftest import require_backend
 
     require_backend("control")
-    from georay_qgis.maptool import ControlPointTool, HeightAnswer
+    from georay_qgis.maptool import HeightAnswer
 
     base = np.full((100, 100), 50.0)
     dsm = make_raster(tmp_path / "dsm.tif", base)
-    tool = ControlPointTool(canvas, ask=lambda i, p: HeightAnswer(i, 0.1, height_m=53.0))
+    tool = tool_for(lambda i, p, w: HeightAnswer(i, 0.1, height_m=53.0))
     click(tool, canvas, 200, 150)
     results = run_alg("georay:applycontrol", {"DSM": dsm, "OUTPUT": str(tmp_path / "o.tif"),  # CONTROL_POINTS: default
                                               "OUTPUT_RESIDUALS": "TEMPORARY_OUTPUT", "OUTPUT_REPORT": "TEMPORARY_OUTPUT"})

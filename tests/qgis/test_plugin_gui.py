@@ -32,6 +32,10 @@ def test_init_gui_adds_control_point_tool_and_unload_removes_it(georay_provider)
     plugin.action.trigger()
     canvas = iface.mapCanvas()
     assert isinstance(canvas.mapTool(), ControlPointTool) and plugin.action.isChecked()
+    plugin.tool.inform("GeoRay control points are kept in x.gpkg")  # news and problems go to the message bar
+    plugin.tool.notify("no height here")
+    iface.messageBar().pushInfo.assert_called_once_with("GeoRay", "GeoRay control points are kept in x.gpkg")
+    iface.messageBar().pushWarning.assert_called_once_with("GeoRay", "no height here")
     action = plugin.action
     plugin.unload()
     iface.removeToolBarIcon.assert_called_once_with(action)

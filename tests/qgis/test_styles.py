@@ -21,10 +21,14 @@ def load_like_processing(path, post_processor):
     assert handleAlgorithmResults(alg, context)
 
 
-def layer_named(name):
+def layer_named(name, hillshade=False):
+    """The one layer whose legend name starts with ``name`` (a DSM's hidden hillshade twin with ``hillshade``)."""
     from qgis.core import QgsProject
 
-    layers = QgsProject.instance().mapLayersByName(name)
+    from georay_qgis.styles import ROLE_PROPERTY
+
+    layers = [layer for layer in QgsProject.instance().mapLayers().values() if layer.name().startswith(name)
+              and (layer.customProperty(ROLE_PROPERTY) == "hillshade") == hillshade]
     assert len(layers) == 1, (name, [l.name() for l in QgsProject.instance().mapLayers().values()])
     return layers[0]
 
@@ -44,7 +48,7 @@ def clean_project(qgis_app):
 
 
 def test_dsm_gets_elevation_ramp_from_2_98_cut_and_hillshade(georay_provider, tmp_path):
-    from qgis.core import QgsProject
+    from qgis.core import QgsMapLayer, QgsProject
     from qgis.PyQt.QtGui import QPainter
 
     from georay_qgis.styles import DSM, ResultGroup, StyledResult
@@ -55,7 +59,7 @@ def test_dsm_gets_elevation_ramp_from_2_98_cut_and_hillshade(georay_provider, tm
     group = ResultGroup("GeoRay Reconstruct")
     load_like_processing(path, StyledResult.create(DSM, "DSM (m)", group, 10, with_hillshade=True))
 
-    dsm, shade = layer_named("DSM (m)"), layer_named("DSM (m) hillshade")
+    dsm, shade = layer_named("DSM (m)"), layer_named("DSM (m)", hillshade=True)
     assert dsm.renderer().type() == "singlebandpseudocolor"
     shader, items = ramp(dsm)
     valid = values[values != -9999.0]
@@ -66,13 +70,16 @@ def test_dsm_gets_elevation_ramp_from_2_98_cut_and_hillshade(georay_provider, tm
     assert items[0].color.name() == "#1b5e3a" and len(items) == 8
     assert shader.colorRampType() == shader.Interpolated
     assert shader.legendSettings().suffix() == " m"
-    assert dsm.blendMode() == QPainter.CompositionMode_Multiply
+    # the DSM is opaque; its hillshade multiplies over it only (it has pixels where the DSM has)
+    assert dsm.blendMode() == QPainter.CompositionMode_SourceOver
+    assert shade.blendMode() == QPainter.CompositionMode_Multiply
     assert shade.renderer().type() == "hillshade" and shade.source() == dsm.source()
+    assert shade.flags() & QgsMapLayer.Private  # not in the legend: drawn with its DSM
 
     root = QgsProject.instance().layerTreeRoot()
     tree_group = root.findGroup(group.name)
     assert tree_group is not None and group.name.startswith("GeoRay Reconstruct")
-    assert [node.layerId() for node in tree_group.findLayers()] == [dsm.id(), shade.id()]  # DSM above its hillshade
+    assert [node.layerId() for node in tree_group.findLayers()] == [shade.id(), dsm.id()]  # hillshade over its DSM
 
 
 def test_sigma_gets_sequential_ramp_with_metre_legend(georay_provider, tmp_path):
@@ -99,12 +106,11 @@ def test_sigma_gets_sequential_ramp_with_metre_legend(georay_provider, tmp_path)
 def test_error_raster_ramp_is_centred_on_zero(georay_provider, tmp_path):
     from georay_qgis.styles import ERROR, ResultGroup, StyledResult
 
-    values = np.linspace(-1.0, 6.0, 40 * 40).reshape(40, 40)
+    values = np.linspace(-1.0, 6.0, 40 * 40).reshape(40, 40)  # P95 |e| = 5.65 m: the scale is ±6 m
     path = make_raster(tmp_path / "error.tif", values)
     load_like_processing(path, StyledResult.create(ERROR, "Error (m)", ResultGroup("GeoRay Score"), 0))
     shader, items = ramp(layer_named("Error (m)"))
-    bound = max(abs(v) for v in np.percentile(values, [2, 98]))
-    assert shader.minimumValue() == pytest.approx(-bound) and shader.maximumValue() == pytest.approx(bound)
+    assert shader.minimumValue() == pytest.approx(-6.0) and shader.maximumValue() == pytest.approx(6.0)
     middle = items[len(items) // 2]
     assert middle.value == pytest.approx(0.0, abs=1e-9) and middle.color.name() == "#f7f7f7"
     assert items[0].color.blue() > items[0].color.red() and items[-1].color.red() > items[-1].color.blue()
@@ -125,7 +131,7 @@ def test_apply_control_result_loads_styled_in_its_group(georay_provider, tmp_pat
         "OUTPUT_RESIDUALS": str(tmp_path / "r.csv"), "OUTPUT_REPORT": str(tmp_path / "r.json")})
     corrected = layer_named("DSM corrected (m)")
     assert corrected.renderer().type() == "singlebandpseudocolor"
-    assert layer_named("DSM corrected (m) hillshade").renderer().type() == "hillshade"
+    assert layer_named("DSM corrected (m)", hillshade=True).renderer().type() == "hillshade"
     node = QgsProject.instance().layerTreeRoot().findLayer(corrected.id())
     assert node.parent().name().startswith("GeoRay Apply Control")
     residuals = layer_named("Control residuals")

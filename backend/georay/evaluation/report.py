@@ -1,9 +1,15 @@
 """Self-contained HTML reports of :mod:`georay.evaluation.score` results, with matplotlib figures inline.
 
-One file, no external resources: figures are base64 PNG ``<img>`` tags, styles are inline. A
-single-DSM report shows the error map, the error histogram, the sparsification curve, the
-interval-coverage (reliability) plot, the metric table and the inputs and datums used; a tile
-report shows per-tile rows, tile means with bootstrap intervals and the paired comparisons.
+One file, no external resources: figures are base64 PNG ``<img>`` tags, styles are inline. Both
+reports open with a plain-language summary (:func:`summary_sentences`), the date, the model and
+the inputs, and end with a glossary. A single-DSM report then shows the metric table, the
+alignment and its guard checks, the error map, the error histogram, the sparsification curve and
+the interval-coverage (reliability) plot; a tile report shows tile means with bootstrap
+intervals, the paired comparisons and the per-tile rows.
+
+The error colour scale is :func:`error_range_m`, the same rule as the QGIS plugin's error ramp
+(``georay_qgis.styles.error_range_m``); ``georay score`` writes it into the error GeoTIFF as
+:data:`ERROR_RANGE_TAG`.
 """
 
 from __future__ import annotations
@@ -12,13 +18,19 @@ import base64
 import html
 import io
 import json
+import math
 import os
+import time
 
 import numpy as np
 
-from georay.io import atomic_output
+from georay.evaluation.report_words import GLOSSARY, GUARD_CHECKS, metric, summary_sentences, tile_summary_sentences
+from georay.io import write_text
 
 MAX_MAP_PX = 800
+ERROR_RANGE_TAG = "GEORAY_ERROR_RANGE_M"
+ERROR_FLOOR_M, ERROR_PERCENTILE = 1.0, 95.0
+NICE_STEPS = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em;color:#222;max-width:1200px}
@@ -26,7 +38,9 @@ h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}.fig{display:inline-block;margin:.4em;vertical-align:top}
 .ok{color:#1a7f37}.bad{color:#b42318}pre{background:#f6f6f6;padding:.6em;overflow:auto;font-size:.85em}
+.summary{background:#f4f8fb;border-left:4px solid #2166ac;padding:.4em 1em}.meta{color:#555}dt{font-weight:600}
 """
+
 
 # (label, unit, key path in metrics)
 METRIC_ROWS = [
@@ -41,7 +55,7 @@ METRIC_ROWS = [
     ("PAG^c 7.5 m (registered)", "%", ("pag_c_pct", "7.5")),
     ("PAG^c 2.5 m (absolute)", "%", ("pag_c_abs_pct", "2.5")),
     ("PAG^c 7.5 m (absolute)", "%", ("pag_c_abs_pct", "7.5")),
-    ("Coverage", "%", ("coverage_pct",)),
+    ("Coverage (of the pixels where the reference has a height)", "%", ("coverage_pct",)),
     ("Relief fidelity RF", "%", ("rf_pct",)),
     ("MAE on discontinuities (registered)", "m", ("edges", "edge_mae_m")),
     ("MAE on discontinuities (absolute)", "m", ("edges", "edge_mae_abs_m")),
@@ -55,14 +69,6 @@ METRIC_ROWS = [
     ("AUSE (absolute)", "m", ("uncertainty", "abs", "ause_m")),
     ("AUSE (relief)", "m", ("uncertainty", "relief", "ause_m")),
 ]
-
-
-def _get(d, path):
-    for key in path:
-        if not isinstance(d, dict) or key not in d:
-            return None
-        d = d[key]
-    return d
 
 
 def _fmt(v) -> str:
@@ -97,15 +103,24 @@ def _pyplot():
     return plt
 
 
+def error_range_m(error: np.ndarray) -> float:
+    """Half-width of the symmetric error colour scale, metres: max(1 m, P95 |error|) rounded up to
+    1, 1.5, 2, 2.5, 3, 4, 5, 6 or 8 × 10^k (NaN ignored). The QGIS error ramp uses the same rule."""
+    e = np.abs(np.asarray(error, dtype=np.float64))
+    e = e[np.isfinite(e)]
+    bound = max(ERROR_FLOOR_M, float(np.percentile(e, ERROR_PERCENTILE)) if e.size else 0.0)
+    decade = 10.0 ** math.floor(math.log10(bound))
+    return next(step * decade for step in NICE_STEPS if step * decade >= bound * (1 - 1e-9))
+
+
 def error_map_png(error: np.ndarray, title: str) -> str:
-    """Error map (DSM − reference, metres), diverging colours symmetric at the 98th percentile of |e|."""
+    """Error map (DSM − reference, metres), diverging colours over ±:func:`error_range_m`."""
     plt = _pyplot()
     step = max(1, int(np.ceil(max(error.shape) / MAX_MAP_PX)))
     shown = error[::step, ::step]
-    finite = np.abs(shown[np.isfinite(shown)])
-    lim = float(np.percentile(finite, 98)) if finite.size else 1.0
+    lim = error_range_m(error)
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    im = ax.imshow(np.ma.masked_invalid(shown), cmap="RdBu_r", vmin=-lim or -1, vmax=lim or 1, interpolation="nearest")
+    im = ax.imshow(np.ma.masked_invalid(shown), cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="nearest")
     ax.set_title(title)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -185,11 +200,17 @@ def tiles_png(rows: list[dict]) -> str:
 def _metric_table(metrics: dict) -> str:
     rows = []
     for label, unit, path in METRIC_ROWS:
-        v = _get(metrics, path)
+        v = metric(metrics, path)
         if v is None and path[0] == "uncertainty":
             continue
         rows.append(f'<tr><td class="l">{html.escape(label)}</td><td>{_fmt(v)}</td><td class="l">{unit}</td></tr>')
     return '<table><tr><th class="l">metric</th><th>value</th><th class="l">unit</th></tr>' + "".join(rows) + "</table>"
+
+
+def _checks_html(checks: dict) -> str:
+    marks = {True: '<span class="ok">passed</span>', False: '<span class="bad">failed</span>', None: "does not apply"}
+    return "<ul>" + "".join(f"<li>{html.escape(GUARD_CHECKS.get(name, name))}: {marks[ok]}</li>"
+                            for name, ok in checks.items()) + "</ul>"
 
 
 def _alignment_html(al: dict | None) -> str:
@@ -199,19 +220,54 @@ def _alignment_html(al: dict | None) -> str:
     s = al["shift_m"]
     return (
         f"<p>Translation of the DSM relative to the reference: east {_fmt(s['east'])} m, north {_fmt(s['north'])} m, "
-        f"up {_fmt(s['up'])} m (search window ±{_fmt(al['max_shift_m'])} m) — {verdict}. "
-        f"Guard checks: {html.escape(json.dumps(al['checks']))}.</p>"
+        f"up {_fmt(s['up'])} m (search window ±{_fmt(al['max_shift_m'])} m) — {verdict}.</p>"
+        f"<p>Guard checks (all must pass for the alignment to be used):</p>{_checks_html(al['checks'])}"
     )
 
 
+def _dsm_tags(path) -> dict:
+    try:
+        import rasterio
+
+        with rasterio.open(path) as src:
+            return dict(src.tags())
+    except (ImportError, OSError):  # the header never stops a report
+        return {}
+
+
+def _meta_html(dsm_paths) -> str:
+    from georay import __version__
+
+    models = sorted({_dsm_tags(p).get("GEORAY_MODEL") or "not recorded in the DSM" for p in dsm_paths})
+    return (f'<p class="meta">{time.strftime("%Y-%m-%d %H:%M")} · scored with GeoRay {html.escape(__version__)} · '
+            f"model: {html.escape(', '.join(models))}</p>")
+
+
+def _summary_html(lines) -> str:
+    return '<div class="summary"><h2>In short</h2>' + "".join(f"<p>{html.escape(line)}</p>" for line in lines) + "</div>"
+
+
+def _glossary_html() -> str:
+    return "<h2>Glossary</h2><dl>" + "".join(f"<dt>{html.escape(t)}</dt><dd>{html.escape(d)}</dd>" for t, d in GLOSSARY) + "</dl>"
+
+
 def _inputs_html(inputs: dict) -> str:
-    return "<pre>" + html.escape(json.dumps(inputs, indent=2, default=str)) + "</pre>"
+    rows = []
+    for role in ("dsm", "sigma", "reference"):
+        item = inputs.get(role)
+        if isinstance(item, dict):
+            details = "; ".join(f"{key.replace('_', ' ')}: {value}" for key, value in item.items() if key != "path")
+            rows.append(f'<tr><td class="l">{role}</td><td class="l">{html.escape(str(item.get("path")))}</td>'
+                        f'<td class="l">{html.escape(details)}</td></tr>')
+    table = ('<table><tr><th class="l">input</th><th class="l">file</th><th class="l">datum, CRS, resampling</th></tr>'
+             + "".join(rows) + "</table>") if rows else ""
+    return table + "<details><summary>All inputs (JSON)</summary><pre>" + html.escape(json.dumps(inputs, indent=2, default=str)) + "</pre></details>"
 
 
 def _page(title: str, body: str) -> str:
     return (
         f'<!DOCTYPE html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
-        f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>{body}</body></html>"
+        f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>{body}{_glossary_html()}</body></html>"
     )
 
 
@@ -220,7 +276,7 @@ def single_report(metrics: dict, inputs: dict, error: np.ndarray, error_reg: np.
 
     Args:
         metrics: :attr:`georay.evaluation.score.ScoreResult.metrics`.
-        inputs: files, CRSs and vertical datums used (shown verbatim).
+        inputs: files, CRSs and vertical datums used (``inputs["dsm"]["path"]``: its tags name the model).
         error, error_reg: [H, W] absolute and registered error rasters (metres, NaN outside Ω_eval).
     """
     figs = [_img(error_map_png(error, "Error map (absolute frame)"), "error map"),
@@ -229,10 +285,12 @@ def single_report(metrics: dict, inputs: dict, error: np.ndarray, error_reg: np.
     if unc:
         figs += [_img(sparsification_png(unc), "sparsification curve"), _img(reliability_png(unc), "reliability plot")]
     body = (
+        f"{_meta_html([metric(inputs, ('dsm', 'path'))])}{_summary_html(summary_sentences(metrics))}"
+        f"<h2>Inputs and datums</h2>{_inputs_html(inputs)}"
         f"<p>Control budget k = {metrics['k']}. Scored in the absolute frame; registered metrics use the "
         f"bounded 3-DoF alignment only when its guard accepts it.</p>"
         f"<h2>Metrics</h2>{_metric_table(metrics)}<h2>Alignment</h2>{_alignment_html(metrics.get('alignment'))}"
-        f"<h2>Figures</h2>{''.join(figs)}<h2>Inputs and datums</h2>{_inputs_html(inputs)}"
+        f"<h2>Figures</h2>{''.join(figs)}"
     )
     return _page("GeoRay score", body)
 
@@ -260,7 +318,10 @@ def tiles_report(rows: list[dict], summary: dict, inputs: dict, k: int) -> str:
             f"{_fmt(p['metrics'][key]['ci95'][1])}] p={_fmt(p['metrics'][key]['p_value'])}</small></td>" for key in keys
         )
         paired += f'<tr><td class="l">{html.escape(p["a"])} − {html.escape(p["b"])}</td><td>{p["n_tiles"]}</td>{cells}</tr>'
+    summary_lines = [line for method, m in summary["methods"].items()
+                     for line in tile_summary_sentences(method, m["n_tiles"], m["means"])]
     body = (
+        f"{_meta_html([t.get('dsm', {}).get('path') for t in inputs.get('per_tile', [])])}{_summary_html(summary_lines)}"
         f"<p>Control budget k = {k}. Tile means are unweighted; intervals are 95 % percentile bootstraps over tiles; "
         "Reg. is the fraction of tiles whose alignment was accepted.</p>"
         f'<h2>Tile means</h2><table><tr><th class="l">method</th><th>tiles</th>{head}</tr>{means}</table>'
@@ -270,13 +331,6 @@ def tiles_report(rows: list[dict], summary: dict, inputs: dict, k: int) -> str:
         f"<h2>Figures</h2>{_img(tiles_png(rows), 'per-tile MAE')}<h2>Inputs and datums</h2>{_inputs_html(inputs)}"
     )
     return _page("GeoRay score — tiles", body)
-
-
-def write_text(path: str | os.PathLike, text: str) -> None:
-    """Write a text file (HTML, JSON) atomically."""
-    with atomic_output(path) as tmp:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
 
 
 def _json_default(value):

@@ -1,0 +1,113 @@
+"""The plain words of the score reports: the summary sentences, the glossary, the guard checks.
+
+:mod:`georay.evaluation.report` puts them on the page; the numbers come from
+:attr:`georay.evaluation.score.ScoreResult.metrics` (single DSM) or the tile means of
+:func:`georay.evaluation.summary.summarize_tiles`.
+"""
+
+from __future__ import annotations
+
+from statistics import NormalDist
+
+GLOSSARY = [
+    ("Abs. / Aln.", "errors in the absolute frame (the DSM as it is) / after the bounded alignment (a shift of at "
+                    "most a few metres east, north and up, used only when its guard checks accept it)"),
+    ("MAE, RMSE, NMAD", "mean absolute error, root-mean-square error, and a robust spread (1.4826 × the median "
+                        "absolute deviation) of DSM − reference, in metres"),
+    ("Coverage", "the share of the pixels where the reference has a height for which the DSM has one too"),
+    ("PAG^c", "percentage of good pixels: pixels within 2.5 m (or 7.5 m) of the reference, as a share of all pixels "
+              "where the reference has a height; pixels without a DSM height count as failures"),
+    ("RF", "relief fidelity: the DSM's height spread (5th to 95th percentile) as a percentage of the reference's "
+           "on the same pixels; 100 % is ideal, below flattens the relief, above exaggerates it"),
+    ("σ", "the DSM's own 1-sigma height uncertainty per pixel; if it is right, 68.3 % of the errors fall inside "
+          "±1σ and 95 % inside ±1.96σ (interval coverage)"),
+    ("NLL", "Gaussian negative log-likelihood of the errors under σ, in nats: lower is better; it punishes σ "
+            "that is too small more than σ that is too large"),
+    ("AUSE", "area under the sparsification error: how far removing the pixels with the largest σ first falls "
+             "short of removing the pixels with the largest error first (metres; 0 is a perfect ranking)"),
+]
+GUARD_CHECKS = {
+    "overlap": "enough of the predicted pixels stay paired with the reference after the shift",
+    "interior": "the best shift lies inside the search window, not on its edge",
+    "distinct": "the fit depends clearly on the horizontal shift (x/y is observable)",
+    "no_worse": "the shift lowers the error",
+}
+
+
+def metric(d: dict, path) -> object:
+    """``d[path[0]][path[1]]...``, or None where a key is missing."""
+    for key in path:
+        if not isinstance(d, dict) or key not in d:
+            return None
+        d = d[key]
+    return d
+
+
+def _times(factor: float) -> str:
+    return f"about {factor:.1f} times" if factor < 1.75 else "about twice" if factor < 2.5 else f"about {factor:.0f} times"
+
+
+def sigma_sentence(cov68_pct) -> str:
+    """Whether σ can be trusted, from the share of errors inside ±1σ (68.3 % when σ is right).
+
+    The factor is σ over the σ that would give that share for Gaussian errors.
+    """
+    if cov68_pct is None:
+        return "No σ raster was scored, so nothing is said about the uncertainty."
+    factor = NormalDist().inv_cdf((1 + min(max(float(cov68_pct), 0.5), 99.5) / 100) / 2)
+    inside = f"{float(cov68_pct):.0f} % of the errors fall inside ±1σ (68 % if σ were right)"
+    if 0.8 <= factor <= 1.25:
+        return f"σ can be trusted here: {inside}."
+    if factor > 1.25:
+        return f"σ is {_times(factor)} too cautious here: {inside}; the errors are smaller than σ says."
+    return f"σ is too confident here: only {inside}; the errors are {_times(1 / factor)} as large as σ says."
+
+
+def _relief_sentence(rf) -> str:
+    if rf is None:
+        return "Relief fidelity is undefined here (the reference is flat)."
+    how = "matches" if 90 <= rf <= 110 else "is flattened" if rf < 90 else "is exaggerated"
+    return f"The relief {how}: the DSM's height spread is {rf:.0f} % of the reference's on the same pixels."
+
+
+def _coverage_sentence(coverage, n_val=None) -> str:
+    if coverage is None:
+        return "Coverage is undefined: the reference has no height on this grid."
+    of = f"the {n_val:,} pixels" if n_val is not None else "the pixels"
+    return f"The DSM has a height for {coverage:.0f} % of {of} where the reference has one."
+
+
+def summary_sentences(metrics: dict) -> list[str]:
+    """The report's plain-language summary of one DSM's metrics: absolute height, the offset the
+    alignment takes out, relief, coverage (and its denominator), and whether σ can be trusted."""
+    lines = []
+    mae, bias, al = metric(metrics, ("abs", "mae_m")), metric(metrics, ("abs", "median_m")), metrics.get("alignment")
+    if mae is not None:
+        lean = f"; overall the DSM lies {abs(bias):.2f} m {'above' if bias > 0 else 'below'} the reference (median error)" \
+            if bias is not None and abs(bias) >= 0.05 else ""
+        lines.append(f"Absolute heights are off by {mae:.2f} m on average{lean}.")
+    if al and al["accepted"] and metric(metrics, ("aln", "mae_m")) is not None:
+        s = al["shift_m"]
+        lines.append(f"Shifted by {s['east']:+.2f} m east, {s['north']:+.2f} m north and {s['up']:+.2f} m up (alignment "
+                     f"accepted), it is off by {metrics['aln']['mae_m']:.2f} m: the rest is the shape, not an offset.")
+    elif al:
+        lines.append(f"No alignment was accepted ({al['reason']}), so the registered figures are the absolute ones.")
+    pag = metric(metrics, ("pag_c_pct", "2.5"))
+    if pag is not None:
+        lines.append(f"{pag:.0f} % of the reference's pixels have a DSM height within 2.5 m of it after the alignment "
+                     "(PAG^c; pixels without a DSM height count as misses).")
+    lines.append(_relief_sentence(metrics.get("rf_pct")))
+    lines.append(_coverage_sentence(metrics.get("coverage_pct"), metric(metrics, ("counts", "omega_val"))))
+    lines.append(sigma_sentence(metric(metrics, ("uncertainty", "abs", "interval_coverage_pct", "0.683"))))
+    return lines
+
+
+def tile_summary_sentences(method: str, n_tiles: int, means: dict) -> list[str]:
+    """The plain-language summary of one method's tile means (headline keys, e.g. ``abs_mae_m``)."""
+    mean = {key: value["mean"] for key, value in means.items()}
+    lines = [f"{method} ({n_tiles} tiles): absolute heights are off by {mean['abs_mae_m']:.2f} m on average per tile."] \
+        if mean.get("abs_mae_m") is not None else [f"{method} ({n_tiles} tiles):"]
+    lines.append(_relief_sentence(mean.get("rf_pct")))
+    lines.append(_coverage_sentence(mean.get("coverage_pct")))
+    lines.append(sigma_sentence(mean.get("cov68_pct")))
+    return lines
