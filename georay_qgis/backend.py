@@ -19,12 +19,22 @@ PROBE_TIMEOUT_S = 60
 
 INSTALL_HINT = (
     "GeoRay runs its network in a separate Python environment (the 'backend', with torch), "
-    "not in QGIS' own Python. Install it once from the GeoRay source folder with `make setup` "
-    "(or: python3 -m venv .venv && .venv/bin/pip install torch && .venv/bin/pip install -e .), "
-    "then either leave the .venv next to the plugin folder, set the environment variable "
-    f"{BACKEND_PYTHON_ENV} to that Python, or choose it in Settings → Options → Processing → "
-    "Providers → GeoRay → Backend Python."
+    "not in QGIS' own Python; a plugin installed from a ZIP has no backend beside it. Set it up "
+    "once in the GeoRay source folder (git clone, or the source archive): `make setup`, or by hand "
+    "`python3 -m venv .venv && .venv/bin/pip install torch==2.13.0 && .venv/bin/pip install -e .`. "
+    "Then point the plugin at that Python: Settings → Options → Processing → Providers → GeoRay → "
+    "Backend Python = <source folder>/.venv/bin/python (or the .venv folder), or start QGIS with the "
+    f"environment variable {BACKEND_PYTHON_ENV} set to it. A source checkout used as the plugin "
+    "folder (QGIS_PLUGINPATH) finds its own .venv by itself."
 )
+
+
+def searched_places(plugin_dir=PLUGIN_DIR, environ=None):
+    """Where :func:`locate_backend` looked, for the "no backend found" message."""
+    environ = os.environ if environ is None else environ
+    return (f"Looked in: the Processing setting 'Backend Python' (empty), {BACKEND_PYTHON_ENV} "
+            f"({environ.get(BACKEND_PYTHON_ENV) or 'not set'}), {_venv_python(Path(plugin_dir).parent / '.venv')} "
+            "(absent) and a georay command on PATH (none).")
 
 
 class Backend:
@@ -153,7 +163,7 @@ def check_backend(configured=None, command=None):
     """``(ok, message)`` for ``canExecute``: is there a backend that can run ``command``?"""
     backend = locate_backend(configured)
     if backend is None:
-        return False, f"No GeoRay backend found. {INSTALL_HINT}"
+        return False, f"No GeoRay backend found. {searched_places(PLUGIN_DIR)} {INSTALL_HINT}"
     ok, message = probe(backend)
     if ok and command:
         ok, message = probe(backend, command)

@@ -208,7 +208,7 @@ def make_demo(shots, work):
             processing.runAndLoadResults("georay:reconstruct", {
                 "VIEWS": found["views"], "DEVICE": 0, "OUTPUT_DSM": str(work / "dsm.tif"),
                 "OUTPUT_SIGMA": str(work / "sigma.tif")})
-            found["dsm"] = layers_named("DSM (m)")[0]
+            found["dsm"] = layers_named("DSM · ")[0]
             found["sigma"] = layers_named("σ")[0]
         except Exception as exc:  # the backend's own message, e.g. a model that is not there yet
             shots.note(f"(Reconstruct did not run: {exc})")
@@ -366,9 +366,12 @@ def run_inside(out):
 
         dialog = processing.createAlgorithmDialog("georay:reconstruct", {"VIEWS": demo["views"] or
                                                   [str(SHARED / "img_01.tif"), str(SHARED / "img_02.tif")]})
-        dialog.resize(900, 820)
+        dialog.show()  # at its default size: the labels must fit it
+        shots.save(dialog, "01_reconstruct_dialog.png", "the Reconstruct dialog at its default size: views, reference view (one of the views), AOI, resolution, device, datum, outputs")
+        dialog.close()
+        dialog = processing.createAlgorithmDialog("georay:applycontrol", {})
         dialog.show()
-        shots.save(dialog, "01_reconstruct_dialog.png", "the Reconstruct dialog: views, reference view, AOI, resolution, device, datum, outputs")
+        shots.save(dialog, "01b_apply_control_defaults.png", "Apply Control opened with no parameters: the DSM defaults to the newest GeoRay DSM, not the σ layer")
         dialog.close()
 
         shots.log(f"project CRS after the first result: {QgsProject.instance().crs().authid()}")

@@ -21,21 +21,24 @@ from qgis.core import (
     QgsProcessingParameterRasterDestination,
     QgsProcessingParameterRasterLayer,
     QgsProcessingUtils,
+    QgsProject,
 )
 
 from ..control_points import CONTROL_POINTS_LAYER_NAME, HEIGHT_FIELD, control_points_layer
+from ..dsm_inputs import dsm_input, latest_dsm_id
 from ..styles import DSM, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, refuse_overwrite, require_file
 
 MODES = [
-    ("auto", "auto (scalar for 1–2 points, affine for 3+ well-spread points)"),
+    ("auto", "auto (scalar for 1–2 points, affine for 3+)"),
     ("scalar", "scalar (a constant height offset)"),
     ("affine", "affine (a + b·x + c·y)"),
 ]
 FITS = [
-    ("robust", "robust (blunders get zero weight; needs 3+ points for scalar, 5+ for affine)"),
+    ("robust", "robust (blunders get zero weight)"),
     ("least-squares", "least squares (every point alike)"),
 ]
+DEFAULT_HEIGHT_FIELD = HEIGHT_FIELD  # the algorithm class has its own HEIGHT_FIELD (a parameter key)
 ROW_KEYS = ("points",)  # the per-point table of the ``georay control`` report
 # Numbers of the backend's result event, given as algorithm outputs.
 NUMBERS = {
@@ -84,6 +87,40 @@ def write_points_geojson(source, context, path):
     return len(features)
 
 
+LOO_NONE = "none (nothing left to check with)"
+
+
+def fit_lines(report):
+    """``(info lines, warning lines)`` that say plainly which fit was used and what could be checked.
+
+    Reads the report's ``fit``, ``fit_requested``, ``fit_reason`` and ``loo_note`` (georay control).
+    """
+    fit, requested = report.get("fit"), report.get("fit_requested")
+    info, warnings = [], []
+    if fit:
+        line = f"Fit used: {report.get('fit_reason') or fit}."
+        if requested and requested != fit:
+            line += f" You asked for the {requested} fit; it is not what was applied."
+            warnings.append(line)
+        else:
+            info.append(line)
+    if report.get("loo_note"):
+        shape = "plane" if report.get("mode") == "affine" else "constant"
+        need = "5+" if shape == "plane" else "3+"
+        warnings.append(
+            f"Nothing is left to check the {shape} with: the points fit it exactly, so the leave-one-out "
+            f"column says '{LOO_NONE}' ({report['loo_note']}). The robust fit, which finds blunders, needs "
+            f"{need} points for a {shape}.")
+    return info, warnings
+
+
+def mark_unchecked(rows, report):
+    """The rows with an explicit leave-one-out text where the report says none could be computed."""
+    if not report.get("loo_note"):
+        return rows
+    return [{**row, "loo_m": LOO_NONE} if row.get("loo_m") is None else row for row in rows]
+
+
 def residual_rows(report):
     """The per-point rows (list of dicts) of a ``georay control`` report, or []."""
     candidates = [report] if isinstance(report, dict) else []
@@ -130,6 +167,7 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
     OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
     OUTPUT_REPORT = "OUTPUT_REPORT"
     MODE_USED = "MODE_USED"
+    FIT_USED = "FIT_USED"
 
     COMMAND = "control"
     DISPLAY = "Apply Control"
@@ -143,36 +181,55 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
         "and left out. The fit is robust by default (advanced parameter Fit): a point far from what "
         "the others say — on a DSM spike, or with a mistyped height — gets zero weight and is marked "
         "rejected (needs 3+ points for a constant, 5+ for a plane).\n\nControl points: by default the 'GeoRay control points' layer that the "
-        "GeoRay control-point tool fills. The residual of each point (and its leave-one-out "
-        "error) goes to the log and to the residual table."
+        "GeoRay control-point tool fills (empty = that layer). Height field: empty = "
+        f"{DEFAULT_HEIGHT_FIELD}. Inputs: the DSM defaults to the project's newest GeoRay DSM; a σ or error "
+        "raster given as the DSM is refused. The residual of each point (and its leave-one-out "
+        "error) goes to the log and to the residual table; with only the points a fit needs (three for "
+        "a plane) nothing is left to check it with, and the log and the table say so, with the fit used."
     )
 
     def name(self):
         return "applycontrol"
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
-        self.addParameter(QgsProcessingParameterRasterLayer(self.DSM, self.tr("DSM")))
+        # The newest uncorrected GeoRay DSM of the project, not its first raster (which may be a σ).
+        self.addParameter(QgsProcessingParameterRasterLayer(
+            self.DSM, self.tr("DSM"), defaultValue=latest_dsm_id(QgsProject.instance(), uncorrected=True)))
         self.addParameter(QgsProcessingParameterFeatureSource(
-            self.CONTROL_POINTS, self.tr(f"Control points (empty = the '{CONTROL_POINTS_LAYER_NAME}' layer)"),
-            [QgsProcessing.TypeVectorPoint], defaultValue=CONTROL_POINTS_LAYER_NAME, optional=True))
+            self.CONTROL_POINTS, self.tr("Control points"), [QgsProcessing.TypeVectorPoint], optional=True,
+            defaultValue=CONTROL_POINTS_LAYER_NAME if control_points_layer(QgsProject.instance(), create=False) else None))
         self.addParameter(QgsProcessingParameterField(
-            self.HEIGHT_FIELD, self.tr(f"Height field (m; empty = {HEIGHT_FIELD})"), HEIGHT_FIELD, self.CONTROL_POINTS,
+            self.HEIGHT_FIELD, self.tr("Height field (m)"), HEIGHT_FIELD, self.CONTROL_POINTS,
             QgsProcessingParameterField.Numeric, optional=True))
         self.addParameter(QgsProcessingParameterEnum(self.MODE, self.tr("Correction"), [label for _, label in MODES], defaultValue=0))
         fit = QgsProcessingParameterEnum(self.FIT, self.tr("Fit"), [label for _, label in FITS], defaultValue=0)
         fit.setFlags(fit.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(fit)
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT, self.tr("Corrected DSM")))
+        # Secondary outputs: optional, a temporary file when not given (qgis_process needs only OUTPUT).
         self.addParameter(QgsProcessingParameterFileDestination(
-            self.OUTPUT_RESIDUALS, self.tr("Residuals per control point"), "CSV files (*.csv)"))
+            self.OUTPUT_RESIDUALS, self.tr("Residuals per control point"), "CSV files (*.csv)",
+            optional=True, createByDefault=True))
         self.addParameter(QgsProcessingParameterFileDestination(
-            self.OUTPUT_REPORT, self.tr("Correction report (JSON)"), "JSON files (*.json)"))
+            self.OUTPUT_REPORT, self.tr("Correction report (JSON)"), "JSON files (*.json)",
+            optional=True, createByDefault=True))
         self.addOutput(QgsProcessingOutputString(self.MODE_USED, self.tr("Correction applied")))
+        self.addOutput(QgsProcessingOutputString(self.FIT_USED, self.tr("Fit applied")))
         for key, label in NUMBERS.items():
             self.addOutput(QgsProcessingOutputNumber(key.upper(), self.tr(label)))
 
+    def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS' name)
+        ok, message = super().checkParameterValues(parameters, context)
+        if not ok:
+            return ok, message
+        try:  # a σ or error raster given as the DSM is refused before the run
+            dsm_input(self.parameterAsRasterLayer(parameters, self.DSM, context), context.project())
+        except QgsProcessingException as exc:
+            return False, str(exc)
+        return True, ""
+
     def process(self, parameters, context, feedback):
-        dsm_layer = self.parameterAsRasterLayer(parameters, self.DSM, context)
+        dsm_layer = dsm_input(self.parameterAsRasterLayer(parameters, self.DSM, context), context.project())
         source = self.parameterAsSource(parameters, self.CONTROL_POINTS, context)
         if source is None and context.project() is not None:
             layer = control_points_layer(context.project(), create=False)
@@ -184,8 +241,10 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
         height_field = self.parameterAsString(parameters, self.HEIGHT_FIELD, context) or HEIGHT_FIELD
         mode = option_value(MODES, self.parameterAsEnum(parameters, self.MODE, context))
         out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT, context)
-        out_csv = self.parameterAsFileOutput(parameters, self.OUTPUT_RESIDUALS, context)
-        out_report = self.parameterAsFileOutput(parameters, self.OUTPUT_REPORT, context)
+        out_csv = (self.parameterAsFileOutput(parameters, self.OUTPUT_RESIDUALS, context)
+                   or QgsProcessingUtils.generateTempFilename("georay_residuals.csv"))
+        out_report = (self.parameterAsFileOutput(parameters, self.OUTPUT_REPORT, context)
+                      or QgsProcessingUtils.generateTempFilename("georay_control_report.json"))
         points_layer = self.parameterAsVectorLayer(parameters, self.CONTROL_POINTS, context)
         refuse_overwrite({"corrected DSM": out_dsm, "residuals table": out_csv, "correction report": out_report},
                          {"DSM": layer_path(dsm_layer), "control points": layer_path(points_layer) if points_layer else None},
@@ -201,7 +260,12 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
             raise QgsProcessingException(str(exc).replace(gcps, f"'{source.sourceName()}'")) from None
         require_file(out_dsm, "corrected DSM")
         report = json.loads(Path(out_report).read_text()) if Path(out_report).is_file() else dict(outputs)
-        columns, cells = residual_table(residual_rows(report) or residual_rows(outputs))
+        info, warnings = fit_lines(report)
+        for line in info:
+            feedback.pushInfo(line)
+        for line in warnings:
+            feedback.pushWarning(line)
+        columns, cells = residual_table(mark_unchecked(residual_rows(report) or residual_rows(outputs), report))
         if columns:
             feedback.pushInfo("Residuals per control point (m):\n" + format_table(columns, cells))
         else:
@@ -216,4 +280,5 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
             load_on_completion(context, out_csv, StyledResult.create(None, "Control residuals", group, 0))
         results = {self.OUTPUT: out_dsm, self.OUTPUT_RESIDUALS: out_csv, self.OUTPUT_REPORT: out_report}
         results[self.MODE_USED] = str(outputs.get("mode", ""))
+        results[self.FIT_USED] = str(report.get("fit") or outputs.get("fit") or "")
         return {**results, **number_outputs(outputs, NUMBERS)}

@@ -41,6 +41,7 @@ class GaugeDiagnosticsAlgorithm(GeoRayAlgorithm):
     VIEWS = "VIEWS"
     HEIGHT = "HEIGHT"
     OUTPUT_JSON = "OUTPUT_JSON"
+    ANSWER = "ANSWER"
     SUMMARY = "SUMMARY"
 
     COMMAND = "gauge"
@@ -48,7 +49,9 @@ class GaugeDiagnosticsAlgorithm(GeoRayAlgorithm):
     GROUP = "Evaluation"
     GROUP_ID = "evaluation"
     HELP = (
-        "Measures, for each view's RPC camera, how completely an image-space pointing-bias update "
+        "Answers how many ground control points these views need: typically 1 control point fixes "
+        "their height datum, and 3 well-spread points also fix its tilt; the images cannot.\n\n"
+        "How: it measures, for each view's RPC camera, how completely an image-space pointing-bias update "
         "(constant + linear terms) absorbs a change of the height datum: a constant shift and a "
         "plane (the gauge, span{1, x, y}) should leave residuals orders of magnitude below a "
         "smooth bump outside it. In plain words: the gauge tells how many control points are "
@@ -63,10 +66,11 @@ class GaugeDiagnosticsAlgorithm(GeoRayAlgorithm):
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         self.addParameter(QgsProcessingParameterMultipleLayers(self.VIEWS, self.tr("Views (images with RPC cameras)"), QgsProcessing.TypeRaster))
         self.addParameter(QgsProcessingParameterNumber(
-            self.HEIGHT, self.tr("Ground height (m above the ellipsoid; empty = each RPC's height offset)"),
+            self.HEIGHT, self.tr("Ground height (m; empty = RPC height offset)"),
             QgsProcessingParameterNumber.Double, None, True))
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_JSON, self.tr("Gauge report (JSON)"), "JSON files (*.json)"))
-        self.addOutput(QgsProcessingOutputString(self.SUMMARY, self.tr("Summary")))
+        self.addOutput(QgsProcessingOutputString(self.ANSWER, self.tr("Answer: control points needed")))
+        self.addOutput(QgsProcessingOutputString(self.SUMMARY, self.tr("Summary (the answer, then the numbers)")))
         for key, label in NUMBERS.items():
             self.addOutput(QgsProcessingOutputNumber(key.upper(), self.tr(label)))
 
@@ -93,8 +97,12 @@ class GaugeDiagnosticsAlgorithm(GeoRayAlgorithm):
         require_file(out_json, "gauge report")
         report = json.loads(Path(out_json).read_text())
         summary = str(outputs.get("summary") or report.get("summary") or "")
-        results = {self.OUTPUT_JSON: out_json, self.SUMMARY: summary}
+        answer = str(outputs.get("answer") or report.get("answer") or "")
+        results = {self.OUTPUT_JSON: out_json, self.ANSWER: answer, self.SUMMARY: summary}
         numbers = number_outputs({**report, **outputs}, NUMBERS)
+        if answer:
+            feedback.pushInfo(f"Answer: {answer}")  # first; the numbers after
+        feedback.pushInfo("The numbers behind it:")
         for key, label in NUMBERS.items():
             if key.upper() in numbers:
                 feedback.pushInfo(f"{label}: {numbers[key.upper()]:.3g}")

@@ -20,11 +20,13 @@ from qgis.core import (
     QgsProcessingParameterMultipleLayers,
     QgsProcessingParameterNumber,
     QgsProcessingParameterRasterDestination,
+    QgsProcessingParameterRasterLayer,
     QgsProcessingParameterString,
     QgsProcessingUtils,
 )
 
 from .. import settings
+from ..footprints import footprint_problem
 from ..rpc_check import rpc_problem
 from ..styles import DSM, SIGMA, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, option_value, refuse_overwrite, require_file
@@ -153,11 +155,15 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         "Turns two to six satellite views with RPC camera metadata into a digital surface model "
         "(heights in metres, absolute geodetic frame, UTM grid) and a σ raster (predicted 1-sigma "
         "height uncertainty in metres) on the same grid.\n\n"
-        "Views: the images as delivered, with RPC tags, .RPB, _RPC.TXT or RPC XML next to them. "
-        "Reference view: position in the views list, 0 = the first. Area of interest: an extent, "
-        "or a polygon layer (use one, not both); empty = the reference view's footprint. "
-        "Reference view, resolution and vertical datum left empty take the backend's defaults "
-        "(the first view, the reference view's ground sample distance, the WGS84 ellipsoid).\n\n"
+        "Views: the images as delivered, with RPC tags, .RPB, _RPC.TXT or RPC XML next to them; "
+        "they must see the same ground (checked from their RPC footprints before the run). "
+        "Reference view: one of the views, whose grid and footprint the DSM follows; empty = the first. "
+        "Area of interest: an extent, or a polygon layer (use one, not both); empty = the reference "
+        "view's footprint. Resolution: the output cell size in metres; empty = the reference view's "
+        "ground sample distance. Vertical datum: empty = the WGS84 ellipsoid (the RPC frame).\n\n"
+        "Advanced: the model file (empty = the embedded default; a bare file name is looked up in "
+        "the GeoRay models folder), the image band to match (the same in every view; empty = 1) "
+        "and a scheduler (empty = in-process; local, threads or tcp://host:port of a Dask cluster).\n\n"
         "The heights are only as absolute as the RPCs: correct the datum with Apply Control when "
         "you have ground control points."
     )
@@ -167,33 +173,32 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         self.addParameter(QgsProcessingParameterMultipleLayers(self.VIEWS, self.tr("Views (images with RPC cameras)"), QgsProcessing.TypeRaster))
-        self.addParameter(QgsProcessingParameterNumber(
-            self.REFERENCE_VIEW, self.tr("Reference view (position in the views list, 0 = first; empty = the backend's default)"),
-            QgsProcessingParameterNumber.Integer, None, True, 0, MAX_VIEWS - 1))
+        self.addParameter(QgsProcessingParameterRasterLayer(
+            self.REFERENCE_VIEW, self.tr("Reference view (empty = the first view)"), optional=True))
         self.addParameter(QgsProcessingParameterExtent(self.AOI, self.tr("Area of interest (extent)"), optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.AOI_LAYER, self.tr("Area of interest (polygon layer)"), [QgsProcessing.TypeVectorPolygon], optional=True))
         self.addParameter(QgsProcessingParameterNumber(
-            self.RESOLUTION, self.tr("Resolution (m; empty = the backend's default, the reference view's GSD)"),
+            self.RESOLUTION, self.tr("Resolution (m; empty = the view's GSD)"),
             QgsProcessingParameterNumber.Double, None, True, 0.05, 100.0))
         device_default = [value for value, _ in DEVICES].index(settings.default_device())
         self.addParameter(QgsProcessingParameterEnum(
             self.DEVICE, self.tr("Device"), [label for _, label in DEVICES], defaultValue=device_default))
         model = QgsProcessingParameterFile(
-            self.MODEL, self.tr("Model file (empty = the embedded default; a bare name is looked up in the models folder)"),
+            self.MODEL, self.tr("Model file (empty = embedded default)"),
             optional=True, fileFilter="Model files (*.safetensors *.pt *.pth);;All files (*)")
         model.setFlags(model.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(model)
         band = QgsProcessingParameterNumber(
-            self.BAND, self.tr("Image band to match, the same in every view (1 = first; empty = the backend's default, 1)"),
+            self.BAND, self.tr("Image band to match (empty = 1)"),
             QgsProcessingParameterNumber.Integer, None, True, 1)
         band.setFlags(band.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(band)
         self.addParameter(QgsProcessingParameterEnum(
-            self.VERTICAL_DATUM, self.tr("Vertical datum of the heights (empty = the backend's default, the ellipsoid)"),
+            self.VERTICAL_DATUM, self.tr("Vertical datum (empty = ellipsoid)"),
             [label for _, label in DATUMS], optional=True))
         scheduler = QgsProcessingParameterString(
-            self.SCHEDULER, self.tr("Scheduler (empty = in-process; local, threads or tcp://host:port of a Dask cluster)"),
+            self.SCHEDULER, self.tr("Scheduler (empty = in-process)"),
             optional=True)
         scheduler.setFlags(scheduler.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(scheduler)
@@ -214,13 +219,17 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
                     "Add another image of the scene with its RPC camera.")
         if len(views) > MAX_VIEWS:
             return f"Reconstruct takes at most {MAX_VIEWS} views; got {len(views)}."
-        reference = self.parameterAsInt(parameters, self.REFERENCE_VIEW, context)
-        if given(parameters, self.REFERENCE_VIEW) and reference >= len(views):
-            return f"Reference view {reference} does not exist: there are {len(views)} views (0 to {len(views) - 1})."
+        reference = self._reference_index(parameters, context, views)
+        if reference is None:
+            names = ", ".join(f"'{layer.name()}'" for layer in views)
+            return f"The reference view must be one of the views ({names}); pick it from them or leave it empty."
         for layer in views:
             problem = rpc_problem(layer_path(layer), layer.name())
             if problem:
                 return problem
+        problem = footprint_problem([(layer_path(layer), layer.name()) for layer in views], reference)
+        if problem:
+            return problem
         if given(parameters, self.AOI) and given(parameters, self.AOI_LAYER):
             return "Give the area of interest either as an extent or as a polygon layer, not both."
         scheduler = (self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip()
@@ -230,6 +239,15 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         if model and not Path(model).is_file():
             return f"Model file {model} does not exist (a bare name is looked up in the GeoRay models folder)."
         return ""
+
+    def _reference_index(self, parameters, context, views):
+        """Position of the reference view in ``views`` (0 when not given); None when it is not one of them."""
+        if not given(parameters, self.REFERENCE_VIEW):
+            return 0
+        layer = self.parameterAsRasterLayer(parameters, self.REFERENCE_VIEW, context)
+        paths = [os.path.realpath(layer_path(view)) for view in views]
+        path = os.path.realpath(layer_path(layer)) if layer is not None else None
+        return paths.index(path) if path in paths else None
 
     def _aoi(self, parameters, context):
         """``(aoi_lonlat, aoi_file)`` from the AOI parameters."""
@@ -245,7 +263,11 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         return None, None
 
     def process(self, parameters, context, feedback):
-        views = [layer_path(layer) for layer in self.parameterAsLayerList(parameters, self.VIEWS, context)]
+        layers = self.parameterAsLayerList(parameters, self.VIEWS, context)
+        views = [layer_path(layer) for layer in layers]
+        reference = self._reference_index(parameters, context, layers)
+        if reference is None:
+            raise QgsProcessingException(self._problem(parameters, context))
         aoi_lonlat, aoi_file = self._aoi(parameters, context)
         out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT_DSM, context)
         out_sigma = self.parameterAsOutputLayer(parameters, self.OUTPUT_SIGMA, context)
@@ -254,8 +276,7 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
             views,
             out_dsm,
             out_sigma,
-            reference_view=self.parameterAsInt(parameters, self.REFERENCE_VIEW, context)
-            if given(parameters, self.REFERENCE_VIEW) else None,
+            reference_view=reference if given(parameters, self.REFERENCE_VIEW) else None,
             aoi_lonlat=aoi_lonlat,
             aoi_file=aoi_file,
             resolution_m=self.parameterAsDouble(parameters, self.RESOLUTION, context)
@@ -276,6 +297,6 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         require_file(out_dsm, "DSM")
         require_file(out_sigma, "σ raster")
         group = ResultGroup("GeoRay Reconstruct")
-        load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM (m)", group, 10, with_hillshade=True), self.OUTPUT_DSM)
-        load_on_completion(context, out_sigma, StyledResult.create(SIGMA, "σ height uncertainty (m)", group, 0, visible=False), self.OUTPUT_SIGMA)
+        load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM", group, 10, with_hillshade=True), self.OUTPUT_DSM)
+        load_on_completion(context, out_sigma, StyledResult.create(SIGMA, "σ height uncertainty", group, 0, visible=False), self.OUTPUT_SIGMA)
         return {self.OUTPUT_DSM: out_dsm, self.OUTPUT_SIGMA: out_sigma}

@@ -14,8 +14,10 @@ from qgis.core import (
     QgsProcessingParameterNumber,
     QgsProcessingParameterRasterDestination,
     QgsProcessingParameterRasterLayer,
+    QgsProject,
 )
 
+from ..dsm_inputs import dsm_input, latest_dsm_id, sigma_input
 from ..styles import ERROR, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, refuse_overwrite, require_file
 
@@ -24,9 +26,9 @@ try:  # QGIS ≥ 3.22 has the parameter type; the build may still lack a point-c
 except ImportError:  # pragma: no cover - older or trimmed builds
     QgsProcessingParameterPointCloudLayer = None
 
-REFERENCE_DATUMS = [("", "as recorded in the reference (datum tag or compound CRS; else ellipsoid)"),
+REFERENCE_DATUMS = [("", "as recorded in the reference (else ellipsoid)"),
                     ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
-DSM_DATUMS = [("", "as recorded in the DSM (datum tag; else ellipsoid)"), ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
+DSM_DATUMS = [("", "as recorded in the DSM (else ellipsoid)"), ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
 # The backend's headline numbers (georay.evaluation.score.headline), also given as algorithm outputs.
 HEADLINE = {
     "abs_mae_m": "Abs. MAE (m)", "aln_mae_m": "Aln. MAE (m)", "reg": "Alignment accepted (Reg.)",
@@ -45,8 +47,8 @@ POINT_CLOUD_SUFFIXES = (".las", ".laz")
 
 
 def score_args(dsm, reference, out_json, out_html, out_error, sigma=None, reference_crs=None,
-               reference_datum=None, dsm_datum=None, k=0):
-    """The ``georay score`` argument list."""
+               reference_datum=None, dsm_datum=None, k=None):
+    """The ``georay score`` argument list (``k`` None: the backend reads it from the DSM's tags)."""
     args = ["--dsm", str(dsm)]
     if sigma:
         args += ["--sigma", str(sigma)]
@@ -57,7 +59,9 @@ def score_args(dsm, reference, out_json, out_html, out_error, sigma=None, refere
         args += ["--reference-datum", reference_datum]
     if dsm_datum:
         args += ["--dsm-datum", dsm_datum]
-    return args + ["--k", str(int(k)), "--out-json", str(out_json), "--out-html", str(out_html), "--out-error", str(out_error)]
+    if k is not None:
+        args += ["--k", str(int(k))]
+    return args + ["--out-json", str(out_json), "--out-html", str(out_html), "--out-error", str(out_error)]
 
 
 def headline_lines(metrics, prefix=""):
@@ -100,9 +104,13 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         "whether it was accepted), PAG^c at 2.5 and 7.5 m, coverage, relief fidelity, error on "
         "height discontinuities and, with σ, Gaussian NLL, interval coverage at 68.3 / 95 % and "
         "AUSE.\n\nReference: one of a raster DSM layer, a point cloud layer or a LAS/LAZ file "
-        "(gridded onto the DSM grid, highest return per cell). Reference CRS: only for a lidar "
-        "file without a CRS in its header. Control budget k: how many control points corrected "
-        "the DSM (0 = none), recorded with the result.\n\nThe HTML report opens in the results "
+        "(gridded onto the DSM grid, highest return per cell). Vertical datums as recorded: the VERTICAL_DATUM "
+        "tag or a compound CRS, else the WGS84 ellipsoid. "
+        "DSM: defaults to the project's newest GeoRay DSM; a σ or error raster given as the DSM is "
+        "refused. Reference CRS: only for a lidar "
+        "file without a CRS in its header. Control budget k (how many control points corrected "
+        "the DSM) is read from the DSM itself: Apply Control records it; the advanced parameter "
+        "overrides it.\n\nThe HTML report opens in the results "
         "viewer; the error raster (DSM − reference, metres) loads with a diverging ramp centred on 0."
     )
 
@@ -110,7 +118,9 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         return "scoreagainstreference"
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
-        self.addParameter(QgsProcessingParameterRasterLayer(self.DSM, self.tr("DSM")))
+        # The newest GeoRay DSM of the project (a corrected one once Apply Control ran), not its first raster.
+        self.addParameter(QgsProcessingParameterRasterLayer(
+            self.DSM, self.tr("DSM"), defaultValue=latest_dsm_id(QgsProject.instance())))
         self.addParameter(QgsProcessingParameterRasterLayer(self.SIGMA, self.tr("σ raster"), optional=True))
         self.addParameter(QgsProcessingParameterRasterLayer(self.REFERENCE, self.tr("Reference DSM (raster layer)"), optional=True))
         if QgsProcessingParameterPointCloudLayer is not None:
@@ -126,9 +136,11 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
             self.REFERENCE_DATUM, self.tr("Reference vertical datum"), [label for _, label in REFERENCE_DATUMS], defaultValue=0))
         self.addParameter(QgsProcessingParameterEnum(
             self.DSM_DATUM, self.tr("DSM vertical datum"), [label for _, label in DSM_DATUMS], defaultValue=0))
-        self.addParameter(QgsProcessingParameterNumber(
-            self.CONTROL_K, self.tr("Control budget k (control points used on the DSM)"),
-            QgsProcessingParameterNumber.Integer, 0, False, 0))
+        control_k = QgsProcessingParameterNumber(  # an override: the DSM's tags say how many points corrected it
+            self.CONTROL_K, self.tr("Control budget k (empty = read from the DSM)"),
+            QgsProcessingParameterNumber.Integer, None, True, 0)
+        control_k.setFlags(control_k.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        self.addParameter(control_k)
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_HTML, self.tr("Report"), "HTML files (*.html)"))
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_JSON, self.tr("Metrics (JSON)"), "JSON files (*.json)"))
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_ERROR, self.tr("Error (DSM − reference)")))
@@ -138,7 +150,7 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
     def _references(self, parameters, context):
         """Every reference the user gave, as ``(label, path)``."""
         found = []
-        raster = self.parameterAsRasterLayer(parameters, self.REFERENCE, context)
+        raster = dsm_input(self.parameterAsRasterLayer(parameters, self.REFERENCE, context), context.project(), "Reference DSM")
         if raster is not None:
             found.append(("raster layer", layer_path(raster)))
         if QgsProcessingParameterPointCloudLayer is not None and parameters.get(self.REFERENCE_POINTS) not in (None, ""):
@@ -154,7 +166,12 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         ok, message = super().checkParameterValues(parameters, context)
         if not ok:
             return ok, message
-        references = self._references(parameters, context)
+        try:  # a σ or error raster given as the DSM (or heights as σ) is refused before the run
+            dsm_input(self.parameterAsRasterLayer(parameters, self.DSM, context), context.project())
+            sigma_input(self.parameterAsRasterLayer(parameters, self.SIGMA, context), context.project())
+            references = self._references(parameters, context)
+        except QgsProcessingException as exc:
+            return False, str(exc)
         if len(references) != 1:
             given = ", ".join(label for label, _ in references) or "none"
             return False, ("Give exactly one reference: a raster DSM layer, a point cloud layer or a "
@@ -167,8 +184,8 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         return True, ""
 
     def process(self, parameters, context, feedback):
-        dsm = layer_path(self.parameterAsRasterLayer(parameters, self.DSM, context))
-        sigma_layer = self.parameterAsRasterLayer(parameters, self.SIGMA, context)
+        dsm = layer_path(dsm_input(self.parameterAsRasterLayer(parameters, self.DSM, context), context.project()))
+        sigma_layer = sigma_input(self.parameterAsRasterLayer(parameters, self.SIGMA, context), context.project())
         references = self._references(parameters, context)
         if len(references) != 1:
             raise QgsProcessingException("Give exactly one reference: a raster DSM layer, a point cloud layer or a LAS/LAZ file.")
@@ -186,7 +203,7 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
             reference_crs=crs.authid() if crs.isValid() else None,
             reference_datum=option_value(REFERENCE_DATUMS, self.parameterAsEnum(parameters, self.REFERENCE_DATUM, context)) or None,
             dsm_datum=option_value(DSM_DATUMS, self.parameterAsEnum(parameters, self.DSM_DATUM, context)) or None,
-            k=self.parameterAsInt(parameters, self.CONTROL_K, context),
+            k=self.parameterAsInt(parameters, self.CONTROL_K, context) if parameters.get(self.CONTROL_K) not in (None, "") else None,
         )
         self.run_backend(args, feedback, outputs=[out_json, out_html, out_error])
         for path, what in ((out_json, "metrics JSON"), (out_html, "HTML report"), (out_error, "error raster")):

@@ -111,6 +111,7 @@ def test_injected_plane_is_recovered_from_ten_points(scene):
     ok = np.isfinite(dsm_values)
     assert np.allclose(got[ok], truth[ok].astype(np.float32), atol=1e-3)
     assert tags["MODEL"] == "test" and tags["GEORAY_CONTROL_MODE"] == "affine" and tags["CONTROL_BUDGET_K"] == "10"
+    assert tags["GEORAY_CONTROL_K"] == tags["GEORAY_CONTROL_POINTS"] == "10"  # not the reconstruct writer's "0"
     assert tags["GEORAY_CONTROL_CRS"] == f"EPSG:{EPSG}"
     assert json.loads(tags["GEORAY_CONTROL_PLANE"])["beta"] == pytest.approx(-b, abs=1e-6)
 

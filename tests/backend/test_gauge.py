@@ -36,7 +36,8 @@ def test_gauge_on_the_real_pleiades_pair():
     assert report["plane_residual_max_px"] < 0.1
     assert report["plane_bump_ratio"] > 50
     assert report["bump_residual_min_px"] > 1.0
-    assert "One control point" in report["summary"]
+    assert report["summary"].startswith("1 control point fixes the datum of these views; 3 well-spread points if you also want the tilt.")
+    assert report["summary"].startswith(report["answer"])
 
 
 def test_gauge_command_writes_json(tmp_path, capsys):

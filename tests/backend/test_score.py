@@ -422,3 +422,21 @@ def test_garbage_with_a_las_signature_is_refused_at_once_by_its_header(tmp_path,
     (tmp_path / "inflated.las").write_bytes(bytes(inflated))
     _bad(tmp_path, ["--dsm", dsm, "--reference", str(tmp_path / "inflated.las")], "inflated.las", "1000000000000 points",
          "do not fit")
+
+
+@pytest.mark.parametrize("tags, given, expected", [
+    ({"GEORAY_CONTROL_K": "3", "GEORAY_CONTROL_POINTS": "3"}, None, 3),  # a DSM corrected by georay control
+    ({"GEORAY_CONTROL_K": "0"}, None, 0),  # straight from georay reconstruct
+    ({"GEORAY_CONTROL_K": "0", "GEORAY_CONTROL_POINTS": "4"}, None, 4),  # written before the control writer's fix
+    ({"GEORAY_CONTROL_K": "3"}, "5", 5),  # --k overrides the tag
+])
+def test_cli_reads_the_control_budget_from_the_dsm_tags(tmp_path, truth, tags, given, expected):
+    dsm = write_raster(tmp_path / "dsm.tif", truth + 1.0, tags=tags)
+    ref = write_raster(tmp_path / "ref.tif", truth)
+    out = str(tmp_path / "score.json")
+    code, events = _run_cli(["score", "--progress", "json", "--dsm", dsm, "--reference", ref, "--out-json", out]
+                            + (["--k", given] if given else []))
+    assert code == 0, events[-1]
+    doc = json.load(open(out))
+    assert doc["k"] == doc["metrics"]["k"] == events[-1]["outputs"]["k"] == expected
+    assert doc["inputs"]["k_source"] == ("given" if given else "the DSM's tags")

@@ -218,11 +218,18 @@ def test_apply_control_collinear_affine_is_refused(georay_provider, run_alg, tmp
 def test_gauge_diagnostics_on_pleiades_pair(georay_provider, run_alg, tmp_path):
     require_backend("gauge")
     views = [str(PLEIADES / "img_01.tif"), str(PLEIADES / "img_02.tif")]
-    results = run_alg("georay:gaugediagnostics", {"VIEWS": views, "OUTPUT_JSON": str(tmp_path / "g.json")})
+    from qgis.core import QgsProcessingFeedback
+
+    feedback, said = QgsProcessingFeedback(), []
+    feedback.pushInfo = said.append
+    results = run_alg("georay:gaugediagnostics", {"VIEWS": views, "OUTPUT_JSON": str(tmp_path / "g.json")}, feedback)
     report = json.loads(Path(results["OUTPUT_JSON"]).read_text())
     assert len(report["views"]) == 2
     assert results["CONSTANT_RESIDUAL_MAX_PX"] * 1e3 < results["BUMP_RESIDUAL_MIN_PX"]
-    assert "control point" in results["SUMMARY"]
+    answer = "1 control point fixes the datum of these views; 3 well-spread points if you also want the tilt."
+    assert results["ANSWER"].startswith(answer) and results["SUMMARY"].startswith(answer)
+    mine = [line for line in said if line.startswith("Answer:") or line == "The numbers behind it:" or "(px)" in line]
+    assert mine[0].startswith(f"Answer: {answer}") and mine[1] == "The numbers behind it:"
 
 
 # --------------------------------------------------------------------------------- reconstruct: bad input
@@ -250,8 +257,9 @@ def test_reconstruct_refuses_bad_reference_view_and_scheduler(georay_provider, r
 
     views = [str(PLEIADES / "img_01.tif"), str(PLEIADES / "img_02.tif")]
     outs = {"OUTPUT_DSM": str(tmp_path / "d.tif"), "OUTPUT_SIGMA": str(tmp_path / "s.tif")}
-    with pytest.raises(QgsProcessingException, match="Reference view 3 does not exist"):
-        run_alg("georay:reconstruct", {"VIEWS": views, "REFERENCE_VIEW": 3, **outs})
+    other = make_raster(tmp_path / "other.tif", surface(16))
+    with pytest.raises(QgsProcessingException, match="The reference view must be one of the views .*'img_01'"):
+        run_alg("georay:reconstruct", {"VIEWS": views, "REFERENCE_VIEW": other, **outs})
     with pytest.raises(QgsProcessingException, match="Scheduler 'dask' is not understood"):
         run_alg("georay:reconstruct", {"VIEWS": views, "SCHEDULER": "dask", **outs})
     with pytest.raises(QgsProcessingException, match="Model file .* does not exist"):

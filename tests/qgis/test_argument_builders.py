@@ -62,7 +62,7 @@ def test_score_args(qgis_app):
         "--reference-datum", "egm96", "--dsm-datum", "ellipsoid", "--k", "1",
         "--out-json", "m.json", "--out-html", "r.html", "--out-error", "e.tif"]
     assert score_args("d.tif", "ref.tif", "m.json", "r.html", "e.tif") == [
-        "--dsm", "d.tif", "--reference", "ref.tif", "--k", "0",
+        "--dsm", "d.tif", "--reference", "ref.tif",  # no --k: the backend reads it from the DSM's tags
         "--out-json", "m.json", "--out-html", "r.html", "--out-error", "e.tif"]
 
 

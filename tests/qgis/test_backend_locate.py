@@ -103,3 +103,19 @@ def test_settings_registered_in_processing_options(georay_provider):
     assert {s.name for s in group} == {settings.BACKEND_PYTHON, settings.DEFAULT_DEVICE, settings.MODELS_FOLDER}
     assert settings.default_device() in settings.DEVICES
     assert Path(__file__).exists()
+
+
+def test_no_backend_message_fits_a_zip_install(qgis_app, tmp_path, monkeypatch):
+    """A plugin unpacked into a QGIS profile has no .venv beside it: the message says where to look and what to set."""
+    from georay_qgis import backend
+
+    plugin_dir = tmp_path / "profiles" / "default" / "python" / "plugins" / "georay_qgis"
+    monkeypatch.setattr(backend, "PLUGIN_DIR", plugin_dir)
+    monkeypatch.delenv(backend.BACKEND_PYTHON_ENV, raising=False)
+    monkeypatch.setattr(backend, "locate_backend", lambda configured=None: None)
+    ok, message = backend.check_backend("")
+    assert not ok and message.startswith("No GeoRay backend found. Looked in:")
+    assert str(tmp_path / "profiles" / "default" / "python" / "plugins" / ".venv") in message
+    assert "a plugin installed from a ZIP has no backend beside it" in message
+    assert "make setup" in message and "pip install torch==2.13.0" in message
+    assert "Backend Python = <source folder>/.venv/bin/python" in message and "GEORAY_BACKEND_PYTHON" in message

@@ -52,8 +52,18 @@ def test_html_report_opens_in_results_viewer(georay_provider):
 
 
 def test_control_points_default_to_the_georay_layer(georay_provider):
-    from qgis.core import QgsApplication
+    """The GeoRay layer when the project has it; none otherwise (a missing default makes the dialog warn)."""
+    from qgis.core import QgsApplication, QgsProject
 
-    alg = QgsApplication.processingRegistry().createAlgorithmById("georay:applycontrol")
-    assert alg.parameterDefinition("CONTROL_POINTS").defaultValue() == "GeoRay control points"
-    assert alg.parameterDefinition("HEIGHT_FIELD").defaultValue() == "height_m"
+    from georay_qgis.control_points import control_points_layer
+
+    registry = QgsApplication.processingRegistry()
+    QgsProject.instance().clear()
+    assert registry.createAlgorithmById("georay:applycontrol").parameterDefinition("CONTROL_POINTS").defaultValue() is None
+    control_points_layer(QgsProject.instance(), create=True)
+    try:
+        alg = registry.createAlgorithmById("georay:applycontrol")
+        assert alg.parameterDefinition("CONTROL_POINTS").defaultValue() == "GeoRay control points"
+        assert alg.parameterDefinition("HEIGHT_FIELD").defaultValue() == "height_m"
+    finally:
+        QgsProject.instance().clear()

@@ -57,9 +57,9 @@ def test_dsm_gets_elevation_ramp_from_2_98_cut_and_hillshade(georay_provider, tm
     values[:4, :4] = -9999.0  # nodata must not enter the cut
     path = make_raster(tmp_path / "dsm.tif", values)
     group = ResultGroup("GeoRay Reconstruct")
-    load_like_processing(path, StyledResult.create(DSM, "DSM (m)", group, 10, with_hillshade=True))
+    load_like_processing(path, StyledResult.create(DSM, "DSM", group, 10, with_hillshade=True))
 
-    dsm, shade = layer_named("DSM (m)"), layer_named("DSM (m)", hillshade=True)
+    dsm, shade = layer_named("DSM"), layer_named("DSM", hillshade=True)
     assert dsm.renderer().type() == "singlebandpseudocolor"
     shader, items = ramp(dsm)
     valid = values[values != -9999.0]
@@ -90,8 +90,8 @@ def test_sigma_gets_sequential_ramp_with_metre_legend(georay_provider, tmp_path)
     values = np.linspace(0.2, 4.0, 48 * 48).reshape(48, 48)
     path = make_raster(tmp_path / "sigma.tif", values)
     group = ResultGroup("GeoRay Reconstruct")
-    load_like_processing(path, StyledResult.create(SIGMA, "σ height uncertainty (m)", group, 0, visible=False))
-    sigma = layer_named("σ height uncertainty (m)")
+    load_like_processing(path, StyledResult.create(SIGMA, "σ height uncertainty", group, 0, visible=False))
+    sigma = layer_named("σ height uncertainty")
     shader, items = ramp(sigma)
     low, high = np.percentile(values, [2, 98])
     assert shader.minimumValue() == pytest.approx(low, abs=1e-6) and shader.maximumValue() == pytest.approx(high, abs=1e-6)
@@ -129,9 +129,9 @@ def test_apply_control_result_loads_styled_in_its_group(georay_provider, tmp_pat
     processing.runAndLoadResults("georay:applycontrol", {
         "DSM": dsm, "CONTROL_POINTS": layer, "OUTPUT": str(tmp_path / "o.tif"),
         "OUTPUT_RESIDUALS": str(tmp_path / "r.csv"), "OUTPUT_REPORT": str(tmp_path / "r.json")})
-    corrected = layer_named("DSM corrected (m)")
+    corrected = layer_named("DSM corrected")
     assert corrected.renderer().type() == "singlebandpseudocolor"
-    assert layer_named("DSM corrected (m)", hillshade=True).renderer().type() == "hillshade"
+    assert layer_named("DSM corrected", hillshade=True).renderer().type() == "hillshade"
     node = QgsProject.instance().layerTreeRoot().findLayer(corrected.id())
     assert node.parent().name().startswith("GeoRay Apply Control")
     residuals = layer_named("Control residuals")
@@ -149,7 +149,7 @@ def test_score_error_raster_loads_with_diverging_ramp(georay_provider, tmp_path)
     processing.runAndLoadResults("georay:scoreagainstreference", {
         "DSM": dsm, "REFERENCE": reference, "OUTPUT_JSON": str(tmp_path / "m.json"),
         "OUTPUT_HTML": str(tmp_path / "r.html"), "OUTPUT_ERROR": str(tmp_path / "e.tif")})
-    shader, items = ramp(layer_named("Error DSM − reference (m)"))
+    shader, items = ramp(layer_named("Error DSM − reference"))
     assert shader.minimumValue() == pytest.approx(-shader.maximumValue())
     assert items[len(items) // 2].color.name() == "#f7f7f7"
 

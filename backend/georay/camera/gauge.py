@@ -92,6 +92,21 @@ def gauge_residuals(model: RPCModel, width: int, height: int, h0: float, n: int 
     return out
 
 
+MATCHING_PX = 0.1  # what image matching resolves: a residual below it is invisible to the images
+
+
+def gauge_answer(const_px: float, plane_px: float) -> str:
+    """The report's first sentence: how many control points these views need (residuals in px)."""
+    if const_px < MATCHING_PX and plane_px < MATCHING_PX:
+        return ("1 control point fixes the datum of these views; 3 well-spread points if you also want the tilt. "
+                "The images cannot fix either.")
+    if const_px < MATCHING_PX:
+        return (f"1 control point fixes the datum of these views; their tilt leaves {plane_px:.2f} px, above what "
+                "matching resolves, so the images partly fix it (3 well-spread points still pin it down).")
+    return (f"These views are unusual: a constant datum shift leaves {const_px:.2f} px, above what matching "
+            "resolves; check their RPCs. Control points (1, or 3 well-spread for the tilt) still fix the datum.")
+
+
 def gauge_report(models: list[RPCModel], sizes: list[tuple[int, int]], h0: float | list[float],
                  names: list[str] | None = None, n: int = 25) -> dict:
     """Gauge residuals of every view, in-family / out-of-family ratios, and what they mean.
@@ -129,12 +144,12 @@ def gauge_report(models: list[RPCModel], sizes: list[tuple[int, int]], h0: float
     disp = max(worst(m, "displacement_max_px") for m in MODES)
     bump_px = min(v["bump_residual_min_px"] for v in views)
     summary = (
-        f"A height-datum error moves the image points by up to {disp:.1f} px here. When the error is a constant "
-        f"offset, a pointing-bias update of each camera reproduces that motion to within {const_px:.1e} px "
-        f"({const_ratio:.0e} times less than for a bump of the same height); for a tilted plane, to within "
-        f"{plane_px:.1e} px ({plane_m:.2f} m, {plane_ratio:.0f} times less than the bump), below what image matching "
-        "resolves (about 0.1 px). So no image measurement can detect a datum error in span{1, x, y}: the images "
-        "cannot fix it, ground control must. One control point fixes a constant height offset; three or more "
+        f"{gauge_answer(const_px, plane_px)} In numbers: a height-datum error moves the image points by up to "
+        f"{disp:.1f} px here. When the error is a constant offset, a pointing-bias update of each camera reproduces "
+        f"that motion to within {const_px:.1e} px ({const_ratio:.0e} times less than for a bump of the same height); "
+        f"for a tilted plane, to within {plane_px:.1e} px ({plane_m:.2f} m, {plane_ratio:.0f} times less than the "
+        f"bump), against the about {MATCHING_PX:g} px that image matching resolves. A datum error in span{{1, x, y}} "
+        "is therefore the ground control's to fix: one point fixes a constant height offset; three or more "
         "well-spread, non-collinear points fix a tilted plane; more points average their own errors and let you "
         f"check the fit (leave-one-out). A height error of any other shape leaves at least {bump_px:.2f} px that no "
         "bias update absorbs: the images see it, so it is the reconstruction's relief error, not a datum question, "
@@ -142,4 +157,5 @@ def gauge_report(models: list[RPCModel], sizes: list[tuple[int, int]], h0: float
     )
     return {"views": views, "constant_residual_max_px": const_px, "constant_bump_ratio": const_ratio,
             "plane_residual_max_px": plane_px, "plane_residual_max_m": plane_m, "plane_bump_ratio": plane_ratio,
-            "bump_residual_min_px": bump_px, "displacement_max_px": disp, "summary": summary}
+            "bump_residual_min_px": bump_px, "displacement_max_px": disp, "answer": gauge_answer(const_px, plane_px),
+            "summary": summary}

@@ -30,6 +30,7 @@ def run(args, reporter):
     heights = [args.height if args.height is not None else m.h_off for m in models]
     reporter.progress(0.2, "gauge residuals")
     report = gauge_report(models, sizes, heights, names=[Path(p).name for p in args.images], n=args.grid)
+    reporter.log(report["answer"])  # the answer first, the numbers after
     for v in report["views"]:
         s = v["summary"]
         reporter.log(
@@ -39,7 +40,7 @@ def run(args, reporter):
         )
     reporter.log(report["summary"])
     keys = ("constant_residual_max_px", "constant_bump_ratio", "plane_residual_max_px", "plane_residual_max_m",
-            "plane_bump_ratio", "bump_residual_min_px", "displacement_max_px", "summary")
+            "plane_bump_ratio", "bump_residual_min_px", "displacement_max_px", "answer", "summary")
     outputs = {k: report[k] for k in keys}
     if args.out_json:
         with atomic_output(args.out_json) as tmp:

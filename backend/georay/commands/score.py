@@ -27,7 +27,9 @@ def add_arguments(parser) -> None:
                         help="vertical datum of the reference (default: its VERTICAL_DATUM tag or compound CRS, else ellipsoid)")
     parser.add_argument("--dsm-datum", choices=("ellipsoid", "egm96"),
                         help="vertical datum of the DSM (default: its VERTICAL_DATUM tag, else ellipsoid)")
-    parser.add_argument("--k", type=int, default=0, help="control budget: control points applied to the DSM (label)")
+    parser.add_argument("--k", type=int, default=None,
+                        help="control budget: control points applied to the DSM (label; default: the DSM's "
+                             "GEORAY_CONTROL_K tag written by georay control, 0 for an uncorrected DSM)")
     parser.add_argument("--max-shift-m", type=float, default=DEFAULT_MAX_SHIFT_M,
                         help=f"half-size of the alignment's x/y search window in metres (default {DEFAULT_MAX_SHIFT_M:g}; 0: z only)")
     parser.add_argument("--tiles", help="CSV with columns dsm,sigma,reference[,method,tile], or a folder of <tile>_dsm.tif")
@@ -88,7 +90,7 @@ def run(args, reporter) -> dict:
         raise BadInput("give either --tiles or --dsm/--reference (with optional --sigma), not both")
     if not args.tiles and not (args.dsm and args.reference):
         raise BadInput("--dsm and --reference are required (or --tiles for many tiles)")
-    if args.k < 0:
+    if args.k is not None and args.k < 0:
         raise BadInput(f"--k must be a number of control points ≥ 0, not {args.k}")
     _check_outputs(args)
     if not args.tiles:
@@ -110,14 +112,16 @@ def _run_single(args, reporter) -> dict:
     al = result.metrics.get("alignment")
     if al and not al["accepted"]:
         reporter.log(f"alignment rejected: {al['reason']}", "warning")
-    outputs = {"json": str(args.out_json), **headline(result.metrics), "k": args.k}
+    k = inputs["k"]
+    reporter.log(f"control budget k = {k} ({inputs['k_source']})", "info")
+    outputs = {"json": str(args.out_json), **headline(result.metrics), "k": k}
     if args.out_error:
-        _write_error(args.out_error, result.error, grid, {"GEORAY_ERROR": "DSM - reference, metres", "CONTROL_BUDGET_K": args.k})
+        _write_error(args.out_error, result.error, grid, {"GEORAY_ERROR": "DSM - reference, metres", "CONTROL_BUDGET_K": k})
         outputs["error"] = str(args.out_error)
     if page is not None:
         report.write_text(args.out_html, page)
         outputs["html"] = str(args.out_html)
-    report.write_json(args.out_json, {"k": args.k, "metrics": result.metrics, "inputs": inputs, "headline": headline(result.metrics)})
+    report.write_json(args.out_json, {"k": k, "metrics": result.metrics, "inputs": inputs, "headline": headline(result.metrics)})
     reporter.progress(1.0, "done")
     return outputs
 
@@ -137,25 +141,29 @@ def _run_tiles(args, reporter) -> dict:
             t["dsm"], t["reference"], t["sigma"], args.reference_crs, args.reference_datum, args.dsm_datum,
             k=args.k, max_shift_m=args.max_shift_m, log=lambda m: reporter.log(m, "warning"),
         )
-        rows.append({"method": t["method"], "tile": t["tile"], "k": args.k, **headline(result.metrics)})
+        rows.append({"method": t["method"], "tile": t["tile"], "k": inputs["k"], **headline(result.metrics)})
         details.append({"method": t["method"], "tile": t["tile"], "metrics": result.metrics, "inputs": inputs})
         if args.out_error:
             errors.append((Path(args.out_error) / _error_name(t), result.error, grid))
     summary = summarize_tiles(rows)
+    k = args.k if args.k is not None else max((r["k"] for r in rows), default=0)
+    if len({r["k"] for r in rows}) > 1:
+        reporter.log(f"the tiles' DSMs carry different control budgets {sorted({r['k'] for r in rows})}: "
+                     f"the summary is labelled k = {k}; give --k to label them alike", "warning")
     reporter.progress(0.9, "report")
     inputs = {"tiles": str(args.tiles), "reference_crs": args.reference_crs, "reference_datum": args.reference_datum,
-              "dsm_datum": args.dsm_datum, "max_shift_m": args.max_shift_m, "k": args.k,
+              "dsm_datum": args.dsm_datum, "max_shift_m": args.max_shift_m, "k": k,
               "per_tile": [{"method": d["method"], "tile": d["tile"], **d["inputs"]} for d in details]}
-    page = report.tiles_report(rows, summary, inputs, args.k) if args.out_html else None
-    outputs = {"json": str(args.out_json), "n_tiles": len(rows), "k": args.k,
+    page = report.tiles_report(rows, summary, inputs, k) if args.out_html else None
+    outputs = {"json": str(args.out_json), "n_tiles": len(rows), "k": k,
                "methods": {m: {key: v["mean"] for key, v in s["means"].items()} for m, s in summary["methods"].items()}}
     for path, error, grid in errors:
-        _write_error(path, error, grid, {"GEORAY_ERROR": "DSM - reference, metres", "CONTROL_BUDGET_K": args.k})
+        _write_error(path, error, grid, {"GEORAY_ERROR": "DSM - reference, metres", "CONTROL_BUDGET_K": k})
     if errors:
         outputs["error"] = str(args.out_error)
     if page is not None:
         report.write_text(args.out_html, page)
         outputs["html"] = str(args.out_html)
-    report.write_json(args.out_json, {"k": args.k, "rows": rows, "summary": summary, "tiles": details, "inputs": inputs})
+    report.write_json(args.out_json, {"k": k, "rows": rows, "summary": summary, "tiles": details, "inputs": inputs})
     reporter.progress(1.0, "done")
     return outputs

@@ -245,7 +245,7 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
 
     The output keeps the input's grid, CRS, dtype, nodata, tiling, compression, band
     descriptions and tags; nodata stays nodata; the correction is added to every valid pixel and
-    written into the metadata tags (``GEORAY_CONTROL_*``, ``CONTROL_BUDGET_K``).
+    written into the metadata tags (``GEORAY_CONTROL_*``; ``GEORAY_CONTROL_K``: points used, read by score).
 
     Args:
         dsm_path: input DSM GeoTIFF (vertical datum from its ``VERTICAL_DATUM`` tag, else ellipsoid).
@@ -315,7 +315,7 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     }
     k = str(int(used.sum()))
     _write_corrected(dsm_path, out_path, dsm.grid, correction, {
-        f"{CONTROL_TAG_PREFIX}POINTS": k, "CONTROL_BUDGET_K": k,
+        f"{CONTROL_TAG_PREFIX}POINTS": k, f"{CONTROL_TAG_PREFIX}K": k, "CONTROL_BUDGET_K": k,
         f"{CONTROL_TAG_PREFIX}SOURCE": str(gcps_path), f"{CONTROL_TAG_PREFIX}DATUM": dsm_datum,
     })
     return report

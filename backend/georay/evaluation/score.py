@@ -240,14 +240,15 @@ def headline(metrics: dict) -> dict:
 
 
 def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, reference_datum=None, dsm_datum=None,
-                k: int = 0, max_shift_m: float = DEFAULT_MAX_SHIFT_M, log=None):
+                k: int | None = None, max_shift_m: float = DEFAULT_MAX_SHIFT_M, log=None):
     """Read a DSM (and σ) and a reference onto the DSM's grid and datum, and score them.
 
     Args:
         dsm_path, reference_path, sigma_path, reference_crs, reference_datum, dsm_datum, log: as
             :func:`georay.evaluation.reference.read_scoring_inputs`.
-        k: control budget label.
-        max_shift_m: alignment window half-size maxt (metres).
+        k: control budget label (control points applied to the DSM); None = the DSM's own
+            ``GEORAY_CONTROL_K`` tag (see :func:`control_budget`).
+        max_shift_m: alignment window half-size (metres).
 
     Returns:
         (:class:`ScoreResult`, inputs dict with files, CRSs, datums and the grid, the DSM's grid).
@@ -259,9 +260,21 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
         raise BadInput(f"--max-shift-m must be a non-negative number of metres, not {max_shift_m}")
     inputs = read_scoring_inputs(dsm_path, reference_path, sigma_path, reference_crs, reference_datum, dsm_datum, log)
     grid = inputs.dsm.grid
+    k_source = "given" if k is not None else "the DSM's tags"
+    k = control_budget(inputs.dsm.tags) if k is None else k
     px = min(grid.pixel_size_m)
     if 0 < max_shift_m < 2 * px and log:
         log(f"--max-shift-m {max_shift_m:g} m is under 2 pixels ({px:g} m): the alignment cannot pass its interior check")
     result = score_arrays(inputs.dsm.data, inputs.reference, grid.pixel_size_m, sigma=inputs.sigma, k=k,
                           max_shift_m=max_shift_m)
-    return result, {**inputs.info, "k": int(k), "max_shift_m": float(max_shift_m)}, grid
+    return result, {**inputs.info, "k": int(k), "k_source": k_source, "max_shift_m": float(max_shift_m)}, grid
+
+
+def control_budget(tags: dict) -> int:
+    """How many control points corrected a DSM, from its tags (``georay control`` writes
+    ``GEORAY_CONTROL_K``; older files only ``GEORAY_CONTROL_POINTS``); 0 for an uncorrected DSM."""
+    for key in ("GEORAY_CONTROL_POINTS", "GEORAY_CONTROL_K", "CONTROL_BUDGET_K"):
+        value = str((tags or {}).get(key, "")).strip()
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return 0
