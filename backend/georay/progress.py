@@ -38,7 +38,7 @@ class Reporter:
         self._t0 = time.monotonic()
 
     def _emit(self, obj: dict[str, Any]) -> None:
-        self.stream.write(json.dumps(obj, allow_nan=False, default=_jsonable) + "\n")
+        self.stream.write(json.dumps(obj, allow_nan=False, default=json_default) + "\n")
         self.stream.flush()
 
     def progress(self, fraction: float, stage: str = "") -> None:
@@ -84,7 +84,7 @@ class Reporter:
                 if isinstance(value, float):
                     value = f"{value:.4g}"
                 elif isinstance(value, (list, dict)):
-                    value = json.dumps(value, default=_jsonable)
+                    value = json.dumps(value, default=json_default)
                 sys.stdout.write(f"{key}: {value}\n")
             sys.stdout.flush()
 
@@ -119,8 +119,8 @@ class StageReporter:
         return StageReporter(self, start, end)
 
 
-def _jsonable(value: Any) -> Any:
-    """Turn numpy scalars and paths into JSON-ready values."""
+def json_default(value: Any) -> Any:
+    """``json.dumps(default=...)`` of every GeoRay JSON writer: numpy scalars and paths become JSON values."""
     if hasattr(value, "item"):
         return value.item()
     if hasattr(value, "__fspath__"):

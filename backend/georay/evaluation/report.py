@@ -26,6 +26,7 @@ import numpy as np
 
 from georay.evaluation.report_words import GLOSSARY, GUARD_CHECKS, metric, summary_sentences, tile_summary_sentences
 from georay.io import write_text
+from georay.progress import json_default
 
 MAX_MAP_PX = 800
 ERROR_RANGE_TAG = "GEORAY_ERROR_RANGE_M"
@@ -333,14 +334,6 @@ def tiles_report(rows: list[dict], summary: dict, inputs: dict, k: int) -> str:
     return _page("GeoRay score — tiles", body)
 
 
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
-
-
 def write_json(path: str | os.PathLike, payload) -> None:
     """Write ``payload`` as indented JSON atomically (NaN is refused: undefined numbers are null)."""
-    write_text(path, json.dumps(payload, indent=2, allow_nan=False, default=_json_default))
+    write_text(path, json.dumps(payload, indent=2, allow_nan=False, default=json_default))
