@@ -2,7 +2,8 @@
 
 A GeoRay run leaves several rasters in the project: the DSM, its σ, an error raster, and the
 DSM's hidden hillshade twin (the same file, custom property ``georay/role`` = hillshade). QGIS
-3.22's layer pickers list them all, hidden twins included, so:
+3.22's layer pickers list them all, hidden twins included (the algorithm dialog's GeoRay pickers
+leave the twins out: :mod:`georay_qgis.pickers`; a value set otherwise can still be one), so:
 
 - a DSM input defaults to the newest GeoRay DSM in the project (tag ``GEORAY_PRODUCT`` = DSM;
   newest = the most recently written file), not to the first raster;

@@ -26,6 +26,7 @@ from qgis.core import (
 
 from ..control_points import CONTROL_POINTS_LAYER_NAME, HEIGHT_FIELD, control_points_layer
 from ..dsm_inputs import dsm_input, latest_dsm_id
+from ..pickers import without_hillshade_twins
 from ..styles import DSM, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, refuse_overwrite, require_file
 
@@ -193,8 +194,9 @@ class ApplyControlAlgorithm(GeoRayAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         # The newest uncorrected GeoRay DSM of the project, not its first raster (which may be a σ).
-        self.addParameter(QgsProcessingParameterRasterLayer(
-            self.DSM, self.tr("DSM"), defaultValue=latest_dsm_id(QgsProject.instance(), uncorrected=True)))
+        # Its picker leaves out the DSMs' hidden hillshade twins (georay_qgis.pickers).
+        self.addParameter(without_hillshade_twins(QgsProcessingParameterRasterLayer(
+            self.DSM, self.tr("DSM"), defaultValue=latest_dsm_id(QgsProject.instance(), uncorrected=True))))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.CONTROL_POINTS, self.tr("Control points"), [QgsProcessing.TypeVectorPoint], optional=True,
             defaultValue=CONTROL_POINTS_LAYER_NAME if control_points_layer(QgsProject.instance(), create=False) else None))

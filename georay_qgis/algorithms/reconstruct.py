@@ -27,6 +27,7 @@ from qgis.core import (
 
 from .. import settings
 from ..footprints import footprint_problem
+from ..pickers import without_hillshade_twins
 from ..rpc_check import rpc_problem
 from ..styles import DSM, SIGMA, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, option_value, refuse_overwrite, require_file
@@ -173,8 +174,8 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         self.addParameter(QgsProcessingParameterMultipleLayers(self.VIEWS, self.tr("Views (images with RPC cameras)"), QgsProcessing.TypeRaster))
-        self.addParameter(QgsProcessingParameterRasterLayer(
-            self.REFERENCE_VIEW, self.tr("Reference view (empty = the first view)"), optional=True))
+        self.addParameter(without_hillshade_twins(QgsProcessingParameterRasterLayer(  # no DSM hillshade twins listed
+            self.REFERENCE_VIEW, self.tr("Reference view (empty = the first view)"), optional=True)))
         self.addParameter(QgsProcessingParameterExtent(self.AOI, self.tr("Area of interest (extent)"), optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.AOI_LAYER, self.tr("Area of interest (polygon layer)"), [QgsProcessing.TypeVectorPolygon], optional=True))

@@ -18,6 +18,7 @@ from qgis.core import (
 )
 
 from ..dsm_inputs import dsm_input, latest_dsm_id, sigma_input
+from ..pickers import without_hillshade_twins
 from ..styles import ERROR, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, number_outputs, option_value, refuse_overwrite, require_file
 
@@ -119,10 +120,12 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS' name)
         # The newest GeoRay DSM of the project (a corrected one once Apply Control ran), not its first raster.
-        self.addParameter(QgsProcessingParameterRasterLayer(
-            self.DSM, self.tr("DSM"), defaultValue=latest_dsm_id(QgsProject.instance())))
-        self.addParameter(QgsProcessingParameterRasterLayer(self.SIGMA, self.tr("σ raster"), optional=True))
-        self.addParameter(QgsProcessingParameterRasterLayer(self.REFERENCE, self.tr("Reference DSM (raster layer)"), optional=True))
+        # The dialog's raster pickers leave out the DSMs' hidden hillshade twins (georay_qgis.pickers).
+        self.addParameter(without_hillshade_twins(QgsProcessingParameterRasterLayer(
+            self.DSM, self.tr("DSM"), defaultValue=latest_dsm_id(QgsProject.instance()))))
+        self.addParameter(without_hillshade_twins(QgsProcessingParameterRasterLayer(self.SIGMA, self.tr("σ raster"), optional=True)))
+        self.addParameter(without_hillshade_twins(QgsProcessingParameterRasterLayer(
+            self.REFERENCE, self.tr("Reference DSM (raster layer)"), optional=True)))
         if QgsProcessingParameterPointCloudLayer is not None:
             self.addParameter(QgsProcessingParameterPointCloudLayer(
                 self.REFERENCE_POINTS, self.tr("Reference point cloud (layer)"), optional=True))
