@@ -373,6 +373,57 @@ def test_bad_inputs_are_named_and_leave_no_output(tmp_path, truth):
         score_files(dsm, dsm, max_shift_m=-1)
 
 
+def _classes(path, shape, transform=None):
+    """A DFC2019 class raster on the test grid: ground, a building block, a pond in the top-left corner."""
+    codes = np.full(shape, 2, np.uint8)
+    codes[20:40, 30:50] = 6
+    codes[:10, :10] = 9
+    with rasterio.open(path, "w", driver="GTiff", width=shape[1], height=shape[0], count=1, dtype="uint8",
+                       crs=f"EPSG:{EPSG}", transform=transform or from_origin(X0, Y0, 1.0, 1.0)) as dst:
+        dst.write(codes, 1)
+    return str(path)
+
+
+def test_cli_classes_and_mask_water_write_the_field_metrics(tmp_path, truth):
+    dsm_values = truth + 1.5
+    dsm_values[:10, :10] += 30.0  # the pond: far off, and masked out
+    dsm = write_raster(tmp_path / "dsm.tif", dsm_values)
+    ref = write_raster(tmp_path / "ref.tif", truth)
+    classes = _classes(tmp_path / "cls.tif", truth.shape)
+    out_json, out_html = str(tmp_path / "s.json"), str(tmp_path / "s.html")
+    code, events = _run_cli(["score", "--progress", "json", "--dsm", dsm, "--reference", ref, "--classes", classes,
+                             "--mask-water", "--max-shift-m", "0", "--out-json", out_json, "--out-html", out_html])
+    assert code == 0, events[-1]
+    doc = json.load(open(out_json))
+    m = doc["metrics"]
+    for frame in ("abs", "aln"):
+        assert {"bias_mean_m", "bias_median_m", "rmse_m", "nmad_m", "le90_m", "z68_m", "z90_m",
+                "completeness_pct", "correctness_pct"} <= set(m[frame])
+        assert set(m[frame]["completeness_pct"]) == set(m[frame]["correctness_pct"]) == {"0.5", "1", "3"}
+    assert m["abs"]["bias_mean_m"] == pytest.approx(1.5, abs=1e-4) and m["abs"]["le90_m"] == pytest.approx(1.5, abs=1e-4)
+    assert m["abs"]["completeness_pct"] == {"0.5": 0.0, "1": 0.0, "3": 100.0}
+    assert m["water_mask"]["applied"] and m["water_mask"]["excluded_cells"] == 100
+    assert m["counts"]["omega_val"] == SIZE * SIZE - 100 and doc["inputs"]["mask_water"] is True
+    assert list(m["strata"]["slope"]["abs"]) == ["0-5", "5-10", "10-25", "25-45", "45+"]
+    cover = m["strata"]["cover"]["abs"]
+    assert (cover["building"]["n_val"], cover["water"]["n_val"], cover["ground"]["n_val"]) == (400, 0, SIZE * SIZE - 500)
+    assert doc["inputs"]["classes"]["convention"] == "dfc2019" and doc["inputs"]["classes"]["code_counts"]["9"] == 100
+    outputs = events[-1]["outputs"]
+    assert outputs["abs_bias_m"] == pytest.approx(1.5, abs=1e-4) and "completeness_1_pct" in outputs
+    assert doc["headline"]["abs_le90_m"] == pytest.approx(1.5, abs=1e-4)
+    page = open(out_html, encoding="utf-8").read()
+    assert "By land cover (--classes), aligned frame" in page and "Water masked (Sat-NeRF protocol): 100" in page
+    assert "What the field reports" in page and "Water was left out of every figure" in page
+
+
+def test_class_raster_problems_are_named(tmp_path, truth):
+    dsm = write_raster(tmp_path / "dsm.tif", truth)
+    far = _classes(tmp_path / "far_cls.tif", truth.shape, from_origin(X0 + 5000, Y0, 1.0, 1.0))
+    _bad(tmp_path, ["--dsm", dsm, "--reference", dsm, "--mask-water"], "--mask-water needs --classes")
+    _bad(tmp_path, ["--dsm", dsm, "--reference", dsm, "--classes", far], "--classes", "far_cls.tif", "does not overlap")
+    _bad(tmp_path, ["--tiles", str(tmp_path), "--classes", far], "'classes' column")
+
+
 def test_real_s2p_dsm_against_itself_moved_by_a_warped_sub_pixel_shift(tmp_path):
     """Real steep terrain with holes (the S2P DSM of the Pleiades pair): the reference is the same
     DSM georeferenced 1.25 m east, 0.75 m south and 4 m up, warped by GDAL onto the DSM grid."""

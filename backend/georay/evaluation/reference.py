@@ -25,7 +25,7 @@ from georay.evaluation.crs import DATUM_TAG, convert_on_grid, no_overlap, parse_
 from georay.evaluation.point_cloud import POINT_CLOUD_SUFFIXES, grid_point_cloud
 from georay.grid import Grid, crs_label
 
-TILE_COLUMNS = ("dsm", "sigma", "reference", "method", "tile")
+TILE_COLUMNS = ("dsm", "sigma", "reference", "method", "tile", "classes")
 REFERENCE_NAMES = ("reference", "ref", "truth", "gt")
 REFERENCE_SUFFIXES = (".tif", ".tiff", ".las", ".laz", ".vrt")
 
@@ -280,14 +280,15 @@ def read_scoring_inputs(dsm_path, reference_path, sigma_path=None, reference_crs
 
 
 def read_tiles(path) -> list[dict]:
-    """The tiles to score: rows ``{"dsm", "sigma", "reference", "method", "tile"}`` (paths as strings).
+    """The tiles to score: rows ``{"dsm", "sigma", "reference", "method", "tile", "classes"}`` (paths as strings).
 
     Args:
-        path: a CSV file with columns ``dsm, sigma, reference[, method, tile]`` (relative paths
-            are relative to the CSV's folder; ``sigma`` may be empty), or a folder holding
-            ``<tile>_dsm.tif`` files, optionally in one sub-folder per method, each with an
-            optional ``<tile>_sigma.tif`` beside it and a ``<tile>_reference.{tif,las,laz}``
-            (or ``_ref``) beside it or in a folder above it up to ``path``.
+        path: a CSV file with columns ``dsm, sigma, reference[, method, tile, classes]`` (relative
+            paths are relative to the CSV's folder; ``sigma`` and ``classes`` may be empty), or a
+            folder holding ``<tile>_dsm.tif`` files, optionally in one sub-folder per method, each
+            with an optional ``<tile>_sigma.tif`` beside it and a ``<tile>_reference.{tif,las,laz}``
+            (or ``_ref``) beside it or in a folder above it up to ``path``, with an optional
+            land-cover raster ``<tile>_classes.tif`` beside that reference.
 
     Raises:
         BadInput: missing file or columns, a tile without reference, duplicate (method, tile).
@@ -334,6 +335,7 @@ def _tiles_of_csv(root: Path) -> list[dict]:
                 "reference": resolve(rec["reference"]),
                 "method": rec.get("method") or "method",
                 "tile": rec.get("tile") or Path(rec["dsm"]).stem,
+                "classes": resolve(rec.get("classes")),
             })
     return rows
 
@@ -348,12 +350,14 @@ def _tiles_of_folder(root: Path) -> list[dict]:
         if reference is None:
             raise BadInput(f"tile {tile} ({dsm}) has no reference: put {tile}_reference.tif/.las/.laz beside it or in {root}")
         rel = dsm.parent.relative_to(root)
+        classes = reference.with_name(f"{tile}_classes.tif")
         rows.append({
             "dsm": str(dsm),
             "sigma": str(sigma) if sigma.is_file() else None,
             "reference": str(reference),
             "method": str(rel) if str(rel) != "." else "method",
             "tile": tile,
+            "classes": str(classes) if classes.is_file() else None,
         })
     return rows
 

@@ -3,7 +3,8 @@
 One file, no external resources: figures are base64 PNG ``<img>`` tags, styles are inline. Both
 reports open with a plain-language summary (:func:`summary_sentences`), the date, the model and
 the inputs, and end with a glossary. A single-DSM report then shows the metric table, the
-alignment and its guard checks, the error map, the error histogram, the sparsification curve and
+field's figures in both frames, the alignment and its guard checks, the figures per slope bin and
+land-cover class (:mod:`georay.evaluation.report_tables`), the error map, the error histogram, the sparsification curve and
 the interval-coverage (reliability) plot; a tile report shows tile means with bootstrap
 intervals, the paired comparisons and the per-tile rows.
 
@@ -24,7 +25,9 @@ import time
 
 import numpy as np
 
+from georay.evaluation.report_tables import field_table, strata_tables
 from georay.evaluation.report_words import GLOSSARY, GUARD_CHECKS, metric, summary_sentences, tile_summary_sentences
+from georay.evaluation.report_words import fmt_value as _fmt
 from georay.io import write_text
 from georay.progress import json_default
 
@@ -70,16 +73,6 @@ METRIC_ROWS = [
     ("AUSE (absolute)", "m", ("uncertainty", "abs", "ause_m")),
     ("AUSE (relief)", "m", ("uncertainty", "relief", "ause_m")),
 ]
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    return f"{float(v):.3f}" if abs(float(v)) < 1e4 else f"{float(v):.4g}"
 
 
 def _png(fig) -> str:
@@ -290,7 +283,8 @@ def single_report(metrics: dict, inputs: dict, error: np.ndarray, error_reg: np.
         f"<h2>Inputs and datums</h2>{_inputs_html(inputs)}"
         f"<p>Control budget k = {metrics['k']}. Scored in the absolute frame; registered metrics use the "
         f"bounded 3-DoF alignment only when its guard accepts it.</p>"
-        f"<h2>Metrics</h2>{_metric_table(metrics)}<h2>Alignment</h2>{_alignment_html(metrics.get('alignment'))}"
+        f"<h2>Metrics</h2>{_metric_table(metrics)}{field_table(metrics)}"
+        f"<h2>Alignment</h2>{_alignment_html(metrics.get('alignment'))}{strata_tables(metrics)}"
         f"<h2>Figures</h2>{''.join(figs)}"
     )
     return _page("GeoRay score", body)

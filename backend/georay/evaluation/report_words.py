@@ -9,11 +9,22 @@ from __future__ import annotations
 
 from statistics import NormalDist
 
+import numpy as np
+
 GLOSSARY = [
     ("Abs. / Aln.", "errors in the absolute frame (the DSM as it is) / after the bounded alignment (a shift of at "
                     "most a few metres east, north and up, used only when its guard checks accept it)"),
     ("MAE, RMSE, NMAD", "mean absolute error, root-mean-square error, and a robust spread (1.4826 × the median "
                         "absolute deviation) of DSM − reference, in metres"),
+    ("Bias", "the signed error DSM − reference: its mean and its median; positive means the DSM lies above the "
+             "reference"),
+    ("LE90, z68, z90", "the 90th (LE90 = z90) and 68th percentiles of the absolute error |DSM − reference|, in metres: "
+                       "90 % (68 %) of the scored pixels are off by less"),
+    ("Completeness, correctness", "completeness at 0.5, 1 or 3 m: the share of the pixels where the reference has a "
+                                  "height for which the DSM has one within that distance (DFC2019 reports it at 1 m); "
+                                  "correctness: the share of the DSM's scored pixels within that distance"),
+    ("Slope, land cover", "the same figures on the pixels of one terrain-slope bin (computed from the reference, "
+                          "0–5, 5–10, 10–25, 25–45, 45° and over) or one land-cover class of the --classes raster"),
     ("Coverage", "the share of the pixels where the reference has a height for which the DSM has one too"),
     ("PAG^c", "percentage of good pixels: pixels within 2.5 m (or 7.5 m) of the reference, as a share of all pixels "
               "where the reference has a height; pixels without a DSM height count as failures"),
@@ -26,12 +37,24 @@ GLOSSARY = [
     ("AUSE", "area under the sparsification error: how far removing the pixels with the largest σ first falls "
              "short of removing the pixels with the largest error first (metres; 0 is a perfect ranking)"),
 ]
+MIN_STRATUM_PIXELS = 50  # a smaller stratum is in the tables but never named the hardest
 GUARD_CHECKS = {
     "overlap": "enough of the predicted pixels stay paired with the reference after the shift",
     "interior": "the best shift lies inside the search window, not on its edge",
     "distinct": "the fit depends clearly on the horizontal shift (x/y is observable)",
     "no_worse": "the shift lowers the error",
 }
+
+
+def fmt_value(v) -> str:
+    """A number as the report tables show it: 3 decimals, integers as they are, "–" for undefined."""
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.3f}" if abs(float(v)) < 1e4 else f"{float(v):.4g}"
 
 
 def metric(d: dict, path) -> object:
@@ -96,9 +119,35 @@ def summary_sentences(metrics: dict) -> list[str]:
     if pag is not None:
         lines.append(f"{pag:.0f} % of the reference's pixels have a DSM height within 2.5 m of it after the alignment "
                      "(PAG^c; pixels without a DSM height count as misses).")
+    lines.extend(field_sentences(metrics))
     lines.append(_relief_sentence(metrics.get("rf_pct")))
     lines.append(_coverage_sentence(metrics.get("coverage_pct"), metric(metrics, ("counts", "omega_val"))))
     lines.append(sigma_sentence(metric(metrics, ("uncertainty", "abs", "interval_coverage_pct", "0.683"))))
+    if metric(metrics, ("water_mask", "applied")):
+        lines.append(f"Water was left out of every figure ({metrics['water_mask']['excluded_cells']:,} pixels of the "
+                     "class raster's water class, the Sat-NeRF protocol).")
+    return lines
+
+
+def field_sentences(metrics: dict) -> list[str]:
+    """The figures the field quotes (aligned frame): NMAD, LE90, completeness at 1 m, and the
+    slope bin and land-cover class with the largest NMAD."""
+    aln = metrics.get("aln") or {}
+    if aln.get("le90_m") is None:
+        return []
+    lines = [f"In the figures the field quotes (after the alignment): NMAD {aln['nmad_m']:.2f} m, LE90 "
+             f"{aln['le90_m']:.2f} m, RMSE {aln['rmse_m']:.2f} m; {aln['completeness_pct']['1']:.0f} % of the "
+             f"reference's pixels have a DSM height within 1 m (completeness), {aln['correctness_pct']['1']:.0f} % "
+             "of the DSM's scored pixels are within 1 m (correctness)."]
+    for key, what in (("slope", "slope bin"), ("cover", "land-cover class")):
+        strata = metric(metrics, ("strata", key, "aln")) or {}
+        scored = {name: m["nmad_m"] for name, m in strata.items()
+                  if m["nmad_m"] is not None and m["n_eval"] >= MIN_STRATUM_PIXELS}
+        if len(scored) > 1:
+            worst = max(scored, key=scored.get)
+            label = worst if key != "slope" else worst.replace("+", "° and steeper") if "+" in worst else f"{worst}°"
+            lines.append(f"The hardest {what} is {label.replace('-', '–')}: NMAD {scored[worst]:.2f} m on its "
+                         f"{strata[worst]['n_eval']:,} pixels (the table by {what} is below).")
     return lines
 
 
@@ -107,6 +156,10 @@ def tile_summary_sentences(method: str, n_tiles: int, means: dict) -> list[str]:
     mean = {key: value["mean"] for key, value in means.items()}
     lines = [f"{method} ({n_tiles} tiles): absolute heights are off by {mean['abs_mae_m']:.2f} m on average per tile."] \
         if mean.get("abs_mae_m") is not None else [f"{method} ({n_tiles} tiles):"]
+    if mean.get("aln_nmad_m") is not None and mean.get("aln_le90_m") is not None:
+        lines.append(f"After the alignment: NMAD {mean['aln_nmad_m']:.2f} m and LE90 {mean['aln_le90_m']:.2f} m per tile"
+                     + (f"; {mean['completeness_1_pct']:.0f} % of the reference's pixels within 1 m (completeness)."
+                        if mean.get("completeness_1_pct") is not None else "."))
     lines.append(_relief_sentence(mean.get("rf_pct")))
     lines.append(_coverage_sentence(mean.get("coverage_pct")))
     lines.append(sigma_sentence(mean.get("cov68_pct")))

@@ -1,6 +1,6 @@
 """The SatGauge metrics of a DSM (and its σ) against a reference on one grid (DESIGN.md §6).
 
-This module holds the error metrics, their composition into one result (:func:`score_arrays`),
+This module holds the tile metrics, their composition into one result (:func:`score_arrays`),
 its headline row, and :func:`score_files`, which reads the files and scores them. The
 alignment is in :mod:`georay.evaluation.alignment`, the σ metrics in
 :mod:`georay.evaluation.uncertainty`, tile means and comparisons in
@@ -33,6 +33,12 @@ Metrics (one implementation each, used for single DSMs and for every tile):
   after registration on the other pixels (``smooth_mae_m``).
 - **With σ** on Ω_σ = Ω_eval ∩ {σ finite, σ > 0}: Gaussian NLL, interval coverage, reliability,
   sparsification and AUSE in the absolute and relief frames (:mod:`georay.evaluation.uncertainty`).
+- **What the field reports** (:mod:`georay.evaluation.error_metrics`), in ``abs`` and ``aln``:
+  signed bias (mean and median of e), RMSE, NMAD, LE90, z68/z90 (68th/90th percentiles of |e|),
+  completeness and correctness at 0.5/1/3 m; all of them again per terrain-slope bin and
+  land-cover group in ``strata`` (:mod:`georay.evaluation.strata`).
+- **Water mask** (Sat-NeRF protocol): with a class map and ``mask_water``, water cells leave
+  Ω_val before anything is computed, so no metric sees them (``water_mask``).
 
 Every result carries the control budget ``k`` (number of control points used before scoring).
 """
@@ -46,40 +52,16 @@ import numpy as np
 
 from georay.errors import BadInput
 from georay.evaluation.alignment import DEFAULT_MAX_SHIFT_M, align
+from georay.evaluation.error_metrics import PAG_THRESHOLDS_M, error_stats, frame_metrics, pag_c  # noqa: F401 (re-exported)
 from georay.evaluation.json_number import json_number
+from georay.evaluation.land_cover import WATER
 from georay.evaluation.reference import read_scoring_inputs
 from georay.evaluation.resample import shift_raster
+from georay.evaluation.strata import strata_metrics
 from georay.evaluation.uncertainty import uncertainty_metrics
 
-PAG_THRESHOLDS_M = (2.5, 7.5)
 EDGE_STEP_M = 2.0
 EDGE_DILATION_PX = 2
-
-
-def error_stats(err: np.ndarray) -> dict:
-    """MAE, RMSE, median and NMAD (1.4826 · median |e − median e|) of errors in metres, and count."""
-    err = np.asarray(err, float).ravel()
-    if not err.size:
-        return {"mae_m": None, "rmse_m": None, "median_m": None, "nmad_m": None, "n": 0}
-    med = float(np.median(err))
-    return {
-        "mae_m": json_number(np.mean(np.abs(err))),
-        "rmse_m": json_number(np.sqrt(np.mean(err**2))),
-        "median_m": json_number(med),
-        "nmad_m": json_number(1.4826 * np.median(np.abs(err - med))),
-        "n": int(err.size),
-    }
-
-
-def pag_c(err_eval: np.ndarray, n_val: int, thresholds=PAG_THRESHOLDS_M) -> dict:
-    """PAG^c_τ in %: errors on the predicted pixels below τ, over all reference-valid pixels.
-
-    Args:
-        err_eval: errors (metres) of the predicted pixels, any shape.
-        n_val: |Ω_val|, the number of reference-valid pixels (unpredicted ones count as failures).
-    """
-    a = np.abs(np.asarray(err_eval, float).ravel())
-    return {f"{t:g}": json_number(100.0 * np.count_nonzero(a < t) / n_val) if n_val else None for t in thresholds}
 
 
 def relief_fidelity(dsm_eval: np.ndarray, ref_eval: np.ndarray) -> float | None:
@@ -130,7 +112,8 @@ class ScoreResult:
 
 
 def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, float], sigma: np.ndarray | None = None,
-                 k: int = 0, max_shift_m: float = DEFAULT_MAX_SHIFT_M, seed: int = 0) -> ScoreResult:
+                 k: int = 0, max_shift_m: float = DEFAULT_MAX_SHIFT_M, seed: int = 0, cover: np.ndarray | None = None,
+                 mask_water: bool = False) -> ScoreResult:
     """Every metric of DESIGN.md §6 for one DSM (definitions in the module docstring).
 
     Args:
@@ -141,16 +124,22 @@ def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[flo
         k: control budget (number of control points applied to the DSM before scoring).
         max_shift_m: maxt, half-size of the alignment's x/y window (metres).
         seed: seed of the alignment's pixel sample (results are deterministic for a seed).
+        cover: optional [H, W] land-cover group map (:mod:`georay.evaluation.land_cover`).
+        mask_water: leave the water cells of ``cover`` out of every metric (Sat-NeRF protocol).
 
     Returns:
-        :class:`ScoreResult`; ``metrics`` has ``k``, ``counts``, ``abs``, ``aln``, ``alignment``,
-        ``reg``, ``pag_c_pct``, ``pag_c_abs_pct``, ``coverage_pct``, ``rf_pct``, ``edges`` and,
-        with σ, ``uncertainty``.
+        :class:`ScoreResult`; ``metrics`` has ``k``, ``counts``, ``abs``, ``aln`` (each with the
+        field statistics of :func:`georay.evaluation.error_metrics.frame_metrics`), ``alignment``,
+        ``reg``, ``pag_c_pct``, ``pag_c_abs_pct``, ``coverage_pct``, ``rf_pct``, ``edges``,
+        ``strata`` (:func:`georay.evaluation.strata.strata_metrics`), ``water_mask`` and, with σ,
+        ``uncertainty``.
     """
     dsm = np.asarray(dsm, float)
     reference = np.asarray(reference, float)
-    if dsm.shape != reference.shape:
-        raise ValueError(f"DSM {dsm.shape} and reference {reference.shape} are not on one grid")
+    if dsm.shape != reference.shape or (cover is not None and cover.shape != dsm.shape):
+        raise ValueError(f"DSM {dsm.shape}, reference {reference.shape} and classes are not on one grid")
+    slope_source = reference
+    reference, water_mask = _mask_water(reference, cover, mask_water)
     val = np.isfinite(reference)
     ev = val & np.isfinite(dsm)
     n_val, n_eval = int(val.sum()), int(ev.sum())
@@ -158,7 +147,8 @@ def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[flo
     e = error[ev]
     metrics: dict = {"k": int(k), "counts": {"omega_val": n_val, "omega_eval": n_eval, "pixels": int(dsm.size)}}
     metrics["coverage_pct"] = json_number(100.0 * n_eval / n_val) if n_val else None
-    metrics["abs"] = error_stats(e)
+    metrics["water_mask"] = water_mask
+    metrics["abs"] = frame_metrics(e, n_val)
     metrics["pag_c_abs_pct"] = pag_c(e, n_val)
     alignment = align(dsm, reference, pixel_size_m, max_shift_m, seed=seed) if n_eval else None
     metrics["alignment"] = alignment.to_dict() if alignment is not None else None
@@ -167,10 +157,11 @@ def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[flo
     ev_reg = np.isfinite(ref_reg) & np.isfinite(dsm)
     error_reg = np.where(ev_reg, dsm - ref_reg, np.nan)
     e_reg = error_reg[ev_reg]
-    metrics["aln"] = error_stats(e_reg)
+    metrics["aln"] = frame_metrics(e_reg, n_val)
     metrics["pag_c_pct"] = pag_c(e_reg, n_val)
     metrics["rf_pct"] = relief_fidelity(dsm[ev], reference[ev])
     metrics["edges"] = _edge_metrics(reference, ref_reg, error, error_reg, ev, ev_reg)
+    metrics["strata"] = strata_metrics(slope_source, val, pixel_size_m, error, error_reg, alignment, cover)
     if sigma is not None:
         sigma = np.asarray(sigma, float)
         if sigma.shape != dsm.shape:
@@ -179,6 +170,17 @@ def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[flo
         metrics["uncertainty"] = uncertainty_metrics(error[ok], sigma[ok]) if ok.any() else None
         metrics["counts"]["omega_sigma"] = int(ok.sum())
     return ScoreResult(metrics=metrics, error=error, error_reg=error_reg)
+
+
+def _mask_water(reference: np.ndarray, cover: np.ndarray | None, mask_water: bool) -> tuple[np.ndarray, dict]:
+    """The reference without its water cells when asked (they then leave Ω_val, hence every metric)."""
+    if not mask_water:
+        return reference, {"applied": False, "excluded_cells": 0}
+    if cover is None:
+        raise ValueError("masking water needs a land-cover map")
+    water = (cover == WATER) & np.isfinite(reference)
+    return np.where(water, np.nan, reference), {"applied": True, "excluded_cells": int(water.sum()),
+                                                "protocol": "Sat-NeRF: water cells left out of every metric"}
 
 
 def _registered_reference(reference: np.ndarray, alignment) -> np.ndarray:
@@ -213,7 +215,9 @@ def headline(metrics: dict) -> dict:
     """The flat row of headline numbers of one result (tile tables, means, comparisons).
 
     Keys: ``abs_mae_m``, ``aln_mae_m``, ``reg``, ``pag_c_2.5_pct``, ``pag_c_7.5_pct``,
-    ``coverage_pct``, ``rf_pct``, ``edge_mae_m`` and, with σ, ``nll``, ``cov68_pct``,
+    ``coverage_pct``, ``rf_pct``, ``edge_mae_m``, the field's ``abs_bias_m`` (mean), ``abs_rmse_m``,
+    ``abs_nmad_m``, ``abs_le90_m``, ``aln_nmad_m``, ``aln_le90_m``, ``completeness_1_pct`` and
+    ``correctness_1_pct`` (aligned frame, 1 m) and, with σ, ``nll``, ``cov68_pct``,
     ``cov95_pct``, ``cov68_relief_pct``, ``cov95_relief_pct``, ``ause_m``. None where undefined.
     """
     row = {
@@ -225,6 +229,14 @@ def headline(metrics: dict) -> dict:
         "coverage_pct": metrics["coverage_pct"],
         "rf_pct": metrics["rf_pct"],
         "edge_mae_m": metrics["edges"]["edge_mae_m"],
+        "abs_bias_m": metrics["abs"].get("bias_mean_m"),
+        "abs_rmse_m": metrics["abs"]["rmse_m"],
+        "abs_nmad_m": metrics["abs"]["nmad_m"],
+        "abs_le90_m": metrics["abs"].get("le90_m"),
+        "aln_nmad_m": metrics["aln"]["nmad_m"],
+        "aln_le90_m": metrics["aln"].get("le90_m"),
+        "completeness_1_pct": metrics["aln"].get("completeness_pct", {}).get("1"),
+        "correctness_1_pct": metrics["aln"].get("correctness_pct", {}).get("1"),
     }
     unc = metrics.get("uncertainty")
     if unc:
@@ -240,8 +252,9 @@ def headline(metrics: dict) -> dict:
 
 
 def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, reference_datum=None, dsm_datum=None,
-                k: int | None = None, max_shift_m: float = DEFAULT_MAX_SHIFT_M, log=None):
-    """Read a DSM (and σ) and a reference onto the DSM's grid and datum, and score them.
+                k: int | None = None, max_shift_m: float = DEFAULT_MAX_SHIFT_M, log=None, classes_path=None,
+                classes_convention: str | None = None, mask_water: bool = False):
+    """Read a DSM (and σ, a class raster) and a reference onto the DSM's grid and datum, and score them.
 
     Args:
         dsm_path, reference_path, sigma_path, reference_crs, reference_datum, dsm_datum, log: as
@@ -249,6 +262,9 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
         k: control budget label (control points applied to the DSM); None = the DSM's own
             ``GEORAY_CONTROL_K`` tag (see :func:`control_budget`).
         max_shift_m: alignment window half-size (metres).
+        classes_path, classes_convention: optional land-cover raster and its convention
+            (:func:`georay.evaluation.land_cover.read_cover`).
+        mask_water: leave its water cells out of every metric (needs ``classes_path``).
 
     Returns:
         (:class:`ScoreResult`, inputs dict with files, CRSs, datums and the grid, the DSM's grid).
@@ -256,18 +272,24 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
     Raises:
         BadInput: every unusable file or parameter, before anything is computed.
     """
+    from georay.evaluation.land_cover import read_cover
+
     if max_shift_m < 0 or not math.isfinite(max_shift_m):
         raise BadInput(f"--max-shift-m must be a non-negative number of metres, not {max_shift_m}")
+    if mask_water and not classes_path:
+        raise BadInput("--mask-water needs a class raster (--classes FILE, water = class 9 in the DFC2019 convention)")
     inputs = read_scoring_inputs(dsm_path, reference_path, sigma_path, reference_crs, reference_datum, dsm_datum, log)
     grid = inputs.dsm.grid
+    cover, classes_info = read_cover(classes_path, grid, classes_convention, log) if classes_path else (None, None)
     k_source = "given" if k is not None else "the DSM's tags"
     k = control_budget(inputs.dsm.tags) if k is None else k
     px = min(grid.pixel_size_m)
     if 0 < max_shift_m < 2 * px and log:
         log(f"--max-shift-m {max_shift_m:g} m is under 2 pixels ({px:g} m): the alignment cannot pass its interior check")
     result = score_arrays(inputs.dsm.data, inputs.reference, grid.pixel_size_m, sigma=inputs.sigma, k=k,
-                          max_shift_m=max_shift_m)
-    return result, {**inputs.info, "k": int(k), "k_source": k_source, "max_shift_m": float(max_shift_m)}, grid
+                          max_shift_m=max_shift_m, cover=cover, mask_water=mask_water)
+    return result, {**inputs.info, "classes": classes_info, "mask_water": bool(mask_water), "k": int(k),
+                    "k_source": k_source, "max_shift_m": float(max_shift_m)}, grid
 
 
 def control_budget(tags: dict) -> int:

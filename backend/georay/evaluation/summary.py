@@ -2,7 +2,8 @@
 
 Each row is the :func:`georay.evaluation.score.headline` of one (method, tile). Tile means are
 unweighted; intervals are 95 % percentile bootstraps over tiles; paired differences a − b are
-tested with a two-sided sign-flip permutation test.
+tested with a two-sided sign-flip permutation test. A method is "better" on a tile when its
+figure is lower (errors, spreads, NLL, AUSE), nearer zero (bias), or higher (the rest).
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ import numpy as np
 
 from georay.evaluation.json_number import json_number
 
-LOWER_IS_BETTER = {"abs_mae_m", "aln_mae_m", "edge_mae_m", "nll", "ause_m"}
+LOWER_IS_BETTER = {"abs_mae_m", "aln_mae_m", "edge_mae_m", "nll", "ause_m", "abs_rmse_m", "abs_nmad_m", "abs_le90_m",
+                   "aln_nmad_m", "aln_le90_m"}
+NEARER_ZERO_IS_BETTER = {"abs_bias_m"}
 
 
 def bootstrap_mean(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> tuple[float | None, list]:
@@ -77,10 +80,15 @@ def _paired(rows: list[dict], a: str, b: str, keys: list[str], n_boot: int, seed
     tiles = [t for t in ra if t in rb]
     comp = {}
     for key in keys:
-        d = np.array([_nan(ra[t].get(key)) - _nan(rb[t].get(key)) for t in tiles])
-        d = d[np.isfinite(d)]
+        va = np.array([_nan(ra[t].get(key)) for t in tiles])
+        vb = np.array([_nan(rb[t].get(key)) for t in tiles])
+        both = np.isfinite(va) & np.isfinite(vb)
+        d = (va - vb)[both]
         mean, ci = bootstrap_mean(d, n_boot, seed)
-        better = (d < 0) if key in LOWER_IS_BETTER else (d > 0)
+        if key in NEARER_ZERO_IS_BETTER:
+            better = np.abs(va[both]) < np.abs(vb[both])
+        else:
+            better = (d < 0) if key in LOWER_IS_BETTER else (d > 0)
         comp[key] = {
             "mean_diff": mean,
             "ci95": ci,
