@@ -6,6 +6,7 @@ from pathlib import Path
 from qgis.core import (
     QgsProcessingException,
     QgsProcessingOutputNumber,
+    QgsProcessingParameterBoolean,
     QgsProcessingParameterCrs,
     QgsProcessingParameterDefinition,
     QgsProcessingParameterEnum,
@@ -30,6 +31,9 @@ except ImportError:  # pragma: no cover - older or trimmed builds
 REFERENCE_DATUMS = [("", "as recorded in the reference (else ellipsoid)"),
                     ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
 DSM_DATUMS = [("", "as recorded in the DSM (else ellipsoid)"), ("ellipsoid", "WGS84 ellipsoid"), ("egm96", "EGM96 geoid")]
+# The codes of a land-cover class raster (georay.evaluation.land_cover.CONVENTIONS).
+CLASS_CONVENTIONS = [("", "as recorded in the raster (else DFC2019)"), ("dfc2019", "DFC2019 (*_CLS.tif LAS codes)"),
+                     ("georay-synth", "GeoRay synthetic labels (truth_classes.tif)")]
 # The backend's headline numbers (georay.evaluation.score.headline), also given as algorithm outputs.
 HEADLINE = {
     "abs_mae_m": "Abs. MAE (m)", "aln_mae_m": "Aln. MAE (m)", "reg": "Alignment accepted (Reg.)",
@@ -38,6 +42,9 @@ HEADLINE = {
     "nll": "Gaussian NLL", "cov68_pct": "Errors inside ±1σ (%)", "cov95_pct": "Errors inside ±1.96σ (%)",
     "cov68_relief_pct": "Errors inside ±1σ, relief frame (%)",
     "cov95_relief_pct": "Errors inside ±1.96σ, relief frame (%)", "ause_m": "AUSE (m)",
+    "abs_bias_m": "Abs. bias, mean (m)", "abs_rmse_m": "Abs. RMSE (m)", "abs_nmad_m": "Abs. NMAD (m)",
+    "abs_le90_m": "Abs. LE90 (m)", "aln_nmad_m": "Aln. NMAD (m)", "aln_le90_m": "Aln. LE90 (m)",
+    "completeness_1_pct": "Completeness at 1 m, aligned (%)", "correctness_1_pct": "Correctness at 1 m, aligned (%)",
 }
 
 
@@ -47,9 +54,28 @@ def output_name(key):
 POINT_CLOUD_SUFFIXES = (".las", ".laz")
 
 
+def classes_problem(classes, classes_convention=None, mask_water=False):
+    """Why the land-cover options cannot run (the water mask or a convention without a class raster), or None."""
+    if mask_water and not classes:
+        return ("Leave water out (Sat-NeRF protocol) needs a land-cover class raster: it says which cells are water "
+                "(class 9 in DFC2019's *_CLS.tif). Give one under 'Land-cover classes (raster layer)', or untick the option.")
+    if classes_convention and not classes:
+        return (f"The class codes {classes_convention!r} are those of a land-cover class raster, and none is given: "
+                "give one under 'Land-cover classes (raster layer)', or leave the codes as recorded in the raster.")
+    return None
+
+
 def score_args(dsm, reference, out_json, out_html, out_error, sigma=None, reference_crs=None,
-               reference_datum=None, dsm_datum=None, k=None):
-    """The ``georay score`` argument list (``k`` None: the backend reads it from the DSM's tags)."""
+               reference_datum=None, dsm_datum=None, k=None, classes=None, classes_convention=None, mask_water=False):
+    """The ``georay score`` argument list (``k`` None: the backend reads it from the DSM's tags).
+
+    ``classes``: a land-cover class raster (metrics per cover group), ``classes_convention`` its
+    codes (None: as its tag says), ``mask_water`` leaves its water cells out of every metric. A
+    convention or the water mask without a class raster raises a QgsProcessingException.
+    """
+    problem = classes_problem(classes, classes_convention, mask_water)
+    if problem:
+        raise QgsProcessingException(problem)
     args = ["--dsm", str(dsm)]
     if sigma:
         args += ["--sigma", str(sigma)]
@@ -62,6 +88,12 @@ def score_args(dsm, reference, out_json, out_html, out_error, sigma=None, refere
         args += ["--dsm-datum", dsm_datum]
     if k is not None:
         args += ["--k", str(int(k))]
+    if classes:
+        args += ["--classes", str(classes)]
+    if classes_convention:
+        args += ["--classes-convention", classes_convention]
+    if mask_water:
+        args.append("--mask-water")
     return args + ["--out-json", str(out_json), "--out-html", str(out_html), "--out-error", str(out_error)]
 
 
@@ -79,6 +111,111 @@ def headline_lines(metrics, prefix=""):
     return lines
 
 
+def _number(value):
+    """``value`` when it is a number (not a bool), else None."""
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _metres(value, signed=False):
+    """``1.31 m``, signed ``−0.12 m`` / ``+0.12 m`` (a true minus sign); ``n/a`` when undefined."""
+    value = _number(value)
+    if value is None:
+        return "n/a"
+    if round(value, 2) == 0:
+        return "0.00 m"  # neither "−0.00" nor "+0.00"
+    return (f"{value:+.2f}" if signed else f"{value:.2f}").replace("-", "−") + " m"
+
+
+def _percent(value):
+    value = _number(value)
+    return "n/a" if value is None else f"{value:.0f} %"
+
+
+def _slope_bin(name):
+    """``0-5`` → ``0–5°``, ``45+`` → ``≥ 45°`` (georay.evaluation.strata.SLOPE_BINS)."""
+    return f"≥ {name[:-1]}°" if name.endswith("+") else name.replace("-", "–") + "°"
+
+
+def _frame_line(title, frame, fallback):
+    """``Absolute: bias …, RMSE …, NMAD …, LE90 …; completeness at 1 m …, correctness at 1 m …``.
+
+    ``frame``: ``metrics.abs`` or ``metrics.aln``; ``fallback``: headline values for what it lacks.
+    """
+    def get(key):
+        value = _number(frame.get(key))
+        return value if value is not None else _number(fallback.get(key))
+
+    completeness = (frame.get("completeness_pct") or {}).get("1", fallback.get("completeness"))
+    correctness = (frame.get("correctness_pct") or {}).get("1", fallback.get("correctness"))
+    bias = f"bias {_metres(get('bias_mean_m'), signed=True)}"
+    if _number(frame.get("bias_median_m")) is not None:
+        bias += f" (median {_metres(frame['bias_median_m'], signed=True)})"
+    return (f"{title}: {bias}, RMSE {_metres(get('rmse_m'))}, NMAD {_metres(get('nmad_m'))}, "
+            f"LE90 {_metres(get('le90_m'))}; completeness at 1 m {_percent(completeness)}, "
+            f"correctness at 1 m {_percent(correctness)}")
+
+
+def _worst_stratum(strata, what, label=str):
+    """``Worst <what> by NMAD (aligned frame): …`` of ``strata.slope`` / ``strata.cover``, or None.
+
+    The aligned frame when it has the strata (else the absolute one); strata without an NMAD
+    (no scored cells) are left out; with one left the line says it is the only one scored.
+    """
+    frame, frames = "aligned", strata or {}
+    bins = frames.get("aln")
+    if not isinstance(bins, dict) or not bins:
+        frame, bins = "absolute", frames.get("abs")
+    scored = [(name, values) for name, values in (bins or {}).items()
+              if isinstance(values, dict) and _number(values.get("nmad_m")) is not None]
+    if not scored:
+        return None
+    name, values = max(scored, key=lambda item: item[1]["nmad_m"])
+    cells = _number(values.get("n_eval", values.get("n")))
+    counted = f", {int(cells)} cells" if cells is not None else ""
+    title = f"Worst {what} by NMAD" if len(scored) > 1 else f"Only {what} scored"
+    return (f"{title} ({frame} frame): {label(name)} — NMAD {_metres(values['nmad_m'])}, "
+            f"LE90 {_metres(values.get('le90_m'))}{counted}")
+
+
+def field_lines(document):
+    """Readable lines of the field's figures in a ``georay score`` JSON, for the log.
+
+    ``document``: the whole JSON (``metrics`` and ``headline``). The absolute and aligned frames'
+    bias, RMSE, NMAD, LE90 and completeness / correctness at 1 m, the worst slope bin and land-cover
+    group by NMAD, and the water mask when applied. Empty when the JSON has none of these figures
+    (an older backend).
+    """
+    document = document if isinstance(document, dict) else {}
+    metrics = document.get("metrics") if isinstance(document.get("metrics"), dict) else {}
+    headline = document.get("headline") if isinstance(document.get("headline"), dict) else {}
+    absolute = metrics.get("abs") if isinstance(metrics.get("abs"), dict) else {}
+    aligned = metrics.get("aln") if isinstance(metrics.get("aln"), dict) else {}
+    field_keys = ("bias_mean_m", "nmad_m", "le90_m")
+    headline_keys = ("abs_bias_m", "abs_nmad_m", "abs_le90_m", "aln_nmad_m", "aln_le90_m")
+    if not any(k in absolute or k in aligned for k in field_keys) and not any(k in headline for k in headline_keys):
+        return []
+    lines = [
+        _frame_line("Absolute", absolute, {"bias_mean_m": headline.get("abs_bias_m"), "rmse_m": headline.get("abs_rmse_m"),
+                                           "nmad_m": headline.get("abs_nmad_m"), "le90_m": headline.get("abs_le90_m")}),
+        _frame_line("Aligned", aligned, {"nmad_m": headline.get("aln_nmad_m"), "le90_m": headline.get("aln_le90_m"),
+                                         "completeness": headline.get("completeness_1_pct"),
+                                         "correctness": headline.get("correctness_1_pct")}),
+    ]
+    alignment = metrics.get("alignment")
+    if isinstance(alignment, dict) and alignment.get("accepted") is False:
+        reason = alignment.get("reason") or "rejected"
+        lines[-1] += f" (alignment not accepted: {reason}; the aligned frame is the absolute one)"
+    strata = metrics.get("strata") if isinstance(metrics.get("strata"), dict) else {}
+    for key, what, label in (("slope", "slope bin", _slope_bin), ("cover", "land-cover class", str)):
+        line = _worst_stratum(strata.get(key), what, label)
+        if line:
+            lines.append(line)
+    water = metrics.get("water_mask")
+    if isinstance(water, dict) and water.get("applied"):
+        lines.append(f"Water left out of every metric (Sat-NeRF protocol): {int(_number(water.get('excluded_cells')) or 0)} cells")
+    return lines
+
+
 class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
     """DSM (+ σ) against a raster DSM or a LAS/LAZ lidar reference: HTML report, JSON, error raster."""
 
@@ -91,6 +228,9 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
     REFERENCE_DATUM = "REFERENCE_DATUM"
     DSM_DATUM = "DSM_DATUM"
     CONTROL_K = "CONTROL_K"
+    CLASSES = "CLASSES"
+    CLASSES_CONVENTION = "CLASSES_CONVENTION"
+    MASK_WATER = "MASK_WATER"
     OUTPUT_HTML = "OUTPUT_HTML"
     OUTPUT_JSON = "OUTPUT_JSON"
     OUTPUT_ERROR = "OUTPUT_ERROR"
@@ -111,7 +251,12 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         "refused. Reference CRS: only for a lidar "
         "file without a CRS in its header. Control budget k (how many control points corrected "
         "the DSM) is read from the DSM itself: Apply Control records it; the advanced parameter "
-        "overrides it.\n\nThe HTML report opens in the results "
+        "overrides it.\n\nThe field's figures (bias, RMSE, NMAD, LE90, completeness / correctness at "
+        "0.5 / 1 / 3 m, absolute and aligned) come per terrain-slope bin and, with a land-cover class "
+        "raster (advanced; DFC2019 *_CLS.tif codes or GeoRay synthetic labels, any grid or CRS), per "
+        "land-cover class; 'Leave water out' drops the water cells from every metric (the Sat-NeRF "
+        "protocol) and needs the class raster. The log gives them in words after the run."
+        "\n\nThe HTML report opens in the results "
         "viewer; the error raster (DSM − reference, metres) loads with a diverging ramp centred on 0."
     )
 
@@ -144,6 +289,15 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
             QgsProcessingParameterNumber.Integer, None, True, 0)
         control_k.setFlags(control_k.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
         self.addParameter(control_k)
+        classes = without_hillshade_twins(QgsProcessingParameterRasterLayer(
+            self.CLASSES, self.tr("Land-cover classes (raster layer)"), optional=True))
+        convention = QgsProcessingParameterEnum(
+            self.CLASSES_CONVENTION, self.tr("Land-cover class codes"), [label for _, label in CLASS_CONVENTIONS], defaultValue=0)
+        mask_water = QgsProcessingParameterBoolean(
+            self.MASK_WATER, self.tr("Leave water out (Sat-NeRF protocol; needs the class raster)"), defaultValue=False)
+        for parameter in (classes, convention, mask_water):
+            parameter.setFlags(parameter.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+            self.addParameter(parameter)
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_HTML, self.tr("Report"), "HTML files (*.html)"))
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT_JSON, self.tr("Metrics (JSON)"), "JSON files (*.json)"))
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_ERROR, self.tr("Error (DSM − reference)")))
@@ -184,7 +338,18 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
             return False, f"The reference point cloud must be a LAS or LAZ file; {path} is not."
         if label == "LAS/LAZ file" and not Path(path).is_file():
             return False, f"The reference file {path} does not exist."
+        problem = classes_problem(*self._classes(parameters, context))  # the water mask without a class raster
+        if problem:
+            return False, problem
         return True, ""
+
+    def _classes(self, parameters, context):
+        """``(classes path or None, convention or None, mask_water)`` as the user gave them."""
+        layer = self.parameterAsRasterLayer(parameters, self.CLASSES, context)
+        classes = layer_path(layer) if layer is not None else None
+        convention = option_value(CLASS_CONVENTIONS, self.parameterAsEnum(parameters, self.CLASSES_CONVENTION, context)) or None
+        mask_water = self.parameterAsBoolean(parameters, self.MASK_WATER, context)
+        return classes, convention, mask_water
 
     def process(self, parameters, context, feedback):
         dsm = layer_path(dsm_input(self.parameterAsRasterLayer(parameters, self.DSM, context), context.project()))
@@ -197,9 +362,10 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         out_json = self.parameterAsFileOutput(parameters, self.OUTPUT_JSON, context)
         out_error = self.parameterAsOutputLayer(parameters, self.OUTPUT_ERROR, context)
         sigma = layer_path(sigma_layer) if sigma_layer is not None else None
+        classes, convention, mask_water = self._classes(parameters, context)
         refuse_overwrite({"metrics JSON": out_json, "report": out_html, "error raster": out_error},
-                         {"DSM": dsm, "σ raster": sigma, "reference": references[0][1]},
-                         with_companions=("DSM", "σ raster", "reference"))
+                         {"DSM": dsm, "σ raster": sigma, "reference": references[0][1], "land-cover classes": classes},
+                         with_companions=("DSM", "σ raster", "reference", "land-cover classes"))
         args = score_args(
             dsm, references[0][1], out_json, out_html, out_error,
             sigma=sigma,
@@ -207,6 +373,7 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
             reference_datum=option_value(REFERENCE_DATUMS, self.parameterAsEnum(parameters, self.REFERENCE_DATUM, context)) or None,
             dsm_datum=option_value(DSM_DATUMS, self.parameterAsEnum(parameters, self.DSM_DATUM, context)) or None,
             k=self.parameterAsInt(parameters, self.CONTROL_K, context) if parameters.get(self.CONTROL_K) not in (None, "") else None,
+            classes=classes, classes_convention=convention, mask_water=mask_water,
         )
         self.run_backend(args, feedback, outputs=[out_json, out_html, out_error])
         for path, what in ((out_json, "metrics JSON"), (out_html, "HTML report"), (out_error, "error raster")):
@@ -214,6 +381,9 @@ class ScoreAgainstReferenceAlgorithm(GeoRayAlgorithm):
         metrics = json.loads(Path(out_json).read_text())
         headline = metrics.get("headline") if isinstance(metrics, dict) else None
         feedback.pushInfo("Metrics:\n" + "\n".join(headline_lines(headline or metrics)))
+        field = field_lines(metrics)
+        if field:
+            feedback.pushInfo("Field figures:\n" + "\n".join(field))
         group = ResultGroup("GeoRay Score")
         load_on_completion(context, out_error, StyledResult.create(ERROR, "Error DSM − reference", group, 0), self.OUTPUT_ERROR)
         results = {self.OUTPUT_HTML: out_html, self.OUTPUT_JSON: out_json, self.OUTPUT_ERROR: out_error}

@@ -61,6 +61,36 @@ def test_score_without_sigma_has_no_uncertainty_outputs(georay_provider, run_alg
     assert "NLL" not in results and "ABS_MAE_M" in results
 
 
+def test_score_with_classes_and_water_mask_logs_the_field_figures(georay_provider, run_alg, dsm_pair, tmp_path):
+    require_backend("score")
+    from qgis.core import QgsProcessingFeedback
+
+    truth, reference, dsm, _ = dsm_pair
+    codes = np.full(truth.shape, 2.0)  # DFC2019: ground, a water strip (9) and a building block (6)
+    codes[:, :6] = 9.0
+    codes[24:32, 24:34] = 6.0
+    classes = make_raster(tmp_path / "cls_float.tif", codes, nodata=None)
+    gdal.Translate(str(tmp_path / "cls.tif"), classes, outputType=gdal.GDT_Byte)  # a class raster holds integers
+    classes = str(tmp_path / "cls.tif")
+    feedback = QgsProcessingFeedback()
+    logged = []
+    feedback.pushInfo = logged.append
+    results = run_alg("georay:scoreagainstreference", {
+        "DSM": dsm, "REFERENCE": reference, "CLASSES": classes, "CLASSES_CONVENTION": 1, "MASK_WATER": True,
+        "OUTPUT_JSON": str(tmp_path / "m.json"), "OUTPUT_HTML": str(tmp_path / "r.html"),
+        "OUTPUT_ERROR": str(tmp_path / "e.tif")}, feedback)
+    document = json.loads(Path(results["OUTPUT_JSON"]).read_text())
+    assert document["inputs"]["classes"]["convention"] == "dfc2019"
+    assert document["metrics"]["water_mask"]["applied"] and document["metrics"]["water_mask"]["excluded_cells"] == 6 * 48
+    assert results["ABS_BIAS_M"] == pytest.approx(3.0, abs=0.01) and "ALN_NMAD_M" in results
+    field = next(text for text in logged if text.startswith("Field figures:")).splitlines()
+    assert field[1].startswith("Absolute: bias +3.00 m (median +3.00 m), RMSE 3.00 m, NMAD ")
+    assert field[2].startswith("Aligned: ")
+    assert any(line.startswith("Worst slope bin by NMAD") for line in field)
+    assert "Worst land-cover class by NMAD (aligned frame): " in "\n".join(field)  # ground and building are scored
+    assert field[-1] == "Water left out of every metric (Sat-NeRF protocol): 288 cells"
+
+
 def test_score_against_laz_file(georay_provider, run_alg, dsm_pair, tmp_path):
     require_backend("score")
     import subprocess

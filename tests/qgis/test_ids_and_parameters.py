@@ -7,7 +7,8 @@ EXPECTED = {
                     "BAND", "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA"],
     "applycontrol": ["DSM", "CONTROL_POINTS", "HEIGHT_FIELD", "MODE", "FIT", "OUTPUT", "OUTPUT_RESIDUALS", "OUTPUT_REPORT"],
     "scoreagainstreference": ["DSM", "SIGMA", "REFERENCE", "REFERENCE_POINTS", "REFERENCE_FILE", "REFERENCE_CRS",
-                              "REFERENCE_DATUM", "DSM_DATUM", "CONTROL_K", "OUTPUT_HTML", "OUTPUT_JSON", "OUTPUT_ERROR"],
+                              "REFERENCE_DATUM", "DSM_DATUM", "CONTROL_K", "CLASSES", "CLASSES_CONVENTION", "MASK_WATER",
+                              "OUTPUT_HTML", "OUTPUT_JSON", "OUTPUT_ERROR"],
     "gaugediagnostics": ["VIEWS", "HEIGHT", "OUTPUT_JSON"],
     "generatesyntheticscene": ["TIER", "SEED", "SIZE", "VIEW_COUNT", "OUTPUT_FOLDER"],
 }

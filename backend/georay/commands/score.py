@@ -5,7 +5,8 @@ JSON with every number and the inputs and datums used (``--out-json``), optional
 self-contained HTML report (``--out-html``) and the error raster DSM − reference
 (``--out-error``; with ``--tiles`` a folder receiving ``<method>_<tile>_error.tif``). The field's
 metrics come per slope bin and, with a class raster (``--classes``), per land-cover group;
-``--mask-water`` leaves water out of every metric. Definitions: :mod:`georay.evaluation.score`.
+``--mask-water`` leaves water out of every metric; ``--coreg nuth-kaab`` reports xDEM's Nuth & Kääb
+shift beside the bounded alignment's. Definitions: :mod:`georay.evaluation.score`.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ HELP = "score a DSM (and its σ) against a reference DSM or lidar point cloud (S
 def add_arguments(parser) -> None:
     """Declare the command's options."""
     from georay.evaluation.alignment import DEFAULT_MAX_SHIFT_M
+    from georay.evaluation.coreg_xdem import COREG_METHODS
     from georay.evaluation.land_cover import CONVENTIONS
 
     parser.add_argument("--dsm", help="DSM GeoTIFF to score (heights in metres)")
@@ -34,6 +36,10 @@ def add_arguments(parser) -> None:
                              "GEORAY_CONTROL_K tag written by georay control, 0 for an uncorrected DSM)")
     parser.add_argument("--max-shift-m", type=float, default=DEFAULT_MAX_SHIFT_M,
                         help=f"half-size of the alignment's x/y search window in metres (default {DEFAULT_MAX_SHIFT_M:g}; 0: z only)")
+    parser.add_argument("--coreg", choices=COREG_METHODS,
+                        help="also run the field's coregistration on the same DSM and reference and report its shift "
+                             "beside the bounded search's (nuth-kaab: Nuth & Kääb 2011 through xDEM; needs "
+                             "pip install 'georay[coreg]')")
     parser.add_argument("--classes", help="land-cover class raster (DFC2019 *_CLS.tif codes: 2 ground, 5 high vegetation, "
                                           "6 building, 9 water, 17 bridge, 65 unlabelled), any grid/CRS: metrics per "
                                           "class; with --tiles a 'classes' column or <tile>_classes.tif instead")
@@ -123,6 +129,7 @@ def _run_single(args, reporter) -> dict:
         args.dsm, args.reference, args.sigma, args.reference_crs, args.reference_datum, args.dsm_datum,
         k=args.k, max_shift_m=args.max_shift_m, log=lambda m: reporter.log(m, "warning"),
         classes_path=args.classes, classes_convention=args.classes_convention, mask_water=args.mask_water,
+        coreg=args.coreg,
     )
     reporter.progress(0.6, "report")
     page = report.single_report(result.metrics, inputs, result.error, result.error_reg) if args.out_html else None
@@ -166,6 +173,7 @@ def _run_tiles(args, reporter) -> dict:
             t["dsm"], t["reference"], t["sigma"], args.reference_crs, args.reference_datum, args.dsm_datum,
             k=args.k, max_shift_m=args.max_shift_m, log=lambda m: reporter.log(m, "warning"),
             classes_path=t["classes"], classes_convention=args.classes_convention, mask_water=args.mask_water,
+            coreg=args.coreg,
         )
         rows.append({"method": t["method"], "tile": t["tile"], "k": inputs["k"], **headline(result.metrics)})
         details.append({"method": t["method"], "tile": t["tile"], "metrics": result.metrics, "inputs": inputs})
@@ -179,6 +187,7 @@ def _run_tiles(args, reporter) -> dict:
     reporter.progress(0.9, "report")
     inputs = {"tiles": str(args.tiles), "reference_crs": args.reference_crs, "reference_datum": args.reference_datum,
               "dsm_datum": args.dsm_datum, "max_shift_m": args.max_shift_m, "k": k, "mask_water": args.mask_water,
+              "coreg": args.coreg,
               "per_tile": [{"method": d["method"], "tile": d["tile"], **d["inputs"]} for d in details]}
     page = report.tiles_report(rows, summary, inputs, k) if args.out_html else None
     outputs = {"json": str(args.out_json), "n_tiles": len(rows), "k": k,

@@ -17,6 +17,9 @@ the edge means the true offset may lie outside it); (3) distinct: J at the best 
 :data:`DISTINCT_RATIO` × the median of J over the window's boundary (else x/y is not observable:
 a flat or noise-dominated tile); (4) no worse: the aligned MAE is ≤ Abs. MAE. With maxt = 0 only
 t_z is fitted and (2), (3) do not apply.
+
+:func:`registered_error` gives the error under any translation in this convention (also that of
+xDEM's Nuth & Kääb, :mod:`georay.evaluation.coreg_xdem`).
 """
 
 from __future__ import annotations
@@ -129,6 +132,24 @@ def align(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[float, flo
         max_shift_m=float(max_shift_m),
         mae_m=mae,
     )
+
+
+def registered_error(dsm: np.ndarray, reference: np.ndarray, shift_m: tuple[float, float], tz_m: float,
+                     pixel_size_m: tuple[float, float]) -> np.ndarray:
+    """The error ``H(p) − t_z − H*(p − t_xy)`` under a translation t given in metres (any coregistration's).
+
+    Args:
+        dsm, reference: [H, W] metres, NaN where absent, same north-up grid.
+        shift_m: (t_x, t_y) metres east/north, the DSM's displacement from the reference (as
+            :attr:`Alignment.shift_m`).
+        tz_m: t_z metres, the DSM above the reference.
+        pixel_size_m: (x, y) pixel size in metres.
+
+    Returns:
+        [H, W] float64 metres, NaN where a pixel is unpaired (the reference resampled bilinearly).
+    """
+    shift_px = (-shift_m[1] / pixel_size_m[1], shift_m[0] / pixel_size_m[0])
+    return dsm - shift_raster(reference, (-shift_px[0], -shift_px[1])) - tz_m
 
 
 def _pixel_sample(rows: np.ndarray, cols: np.ndarray, rng, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from georay.evaluation.report_tables import field_table, strata_tables
+from georay.evaluation.report_tables import coreg_table, field_table, strata_tables
 from georay.evaluation.report_words import GLOSSARY, GUARD_CHECKS, metric, summary_sentences, tile_summary_sentences
 from georay.evaluation.report_words import fmt_value as _fmt
 from georay.io import write_text
@@ -216,6 +216,7 @@ def _alignment_html(al: dict | None) -> str:
         f"<p>Translation of the DSM relative to the reference: east {_fmt(s['east'])} m, north {_fmt(s['north'])} m, "
         f"up {_fmt(s['up'])} m (search window ±{_fmt(al['max_shift_m'])} m) — {verdict}.</p>"
         f"<p>Guard checks (all must pass for the alignment to be used):</p>{_checks_html(al['checks'])}"
+        f"{coreg_table(al)}"
     )
 
 

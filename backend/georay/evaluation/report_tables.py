@@ -73,3 +73,22 @@ def strata_tables(metrics: dict) -> str:
     note = (f"<p>Water masked (Sat-NeRF protocol): {water['excluded_cells']:,} water pixels of the class raster are left "
             "out of every figure on this page.</p>" if water.get("applied") else "")
     return "<h2>By slope and land cover</h2>" + note + "".join(parts)
+
+
+def coreg_table(al: dict) -> str:
+    """The bounded search's shift beside Nuth & Kääb's (``--coreg nuth-kaab``), one row each ("" without it)."""
+    nk = al.get("nuth_kaab")
+    if not nk:
+        return ""
+    if nk["reason"]:
+        return f"<p>Nuth &amp; Kääb (2011, xDEM): {html.escape(nk['reason'])}.</p>"
+
+    def row(name: str, shift: dict, mae) -> str:
+        cells = "".join(f"<td>{fmt_value(shift[key])}</td>" for key in ("east", "north", "up"))
+        return f'<tr><td class="l">{html.escape(name)}</td>{cells}<td>{fmt_value(mae)}</td></tr>'
+
+    return ('<table><tr><th class="l">coregistration (same convention)</th><th>east m</th><th>north m</th><th>up m</th>'
+            "<th>MAE after it m</th></tr>"
+            + row(f"bounded 3-DoF search (±{al['max_shift_m']:g} m)", al["shift_m"], al["candidate_mae_m"])
+            + row(f"Nuth & Kääb 2011 (xDEM {nk['xdem_version']}, {nk['iterations']} iterations)", nk["shift_m"],
+                  nk["aligned_mae_m"]) + "</table>")

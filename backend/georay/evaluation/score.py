@@ -16,7 +16,9 @@ Metrics (one implementation each, used for single DSMs and for every tile):
 
 - **Abs. MAE** = mean over Ω_eval of |e| (no registration), metres.
 - **Alignment**: a bounded 3-DoF translation t = (t_x, t_y, t_z) of the DSM onto the reference
-  with an acceptance guard (:mod:`georay.evaluation.alignment`). Registered error:
+  with an acceptance guard (:mod:`georay.evaluation.alignment`); with ``coreg="nuth-kaab"`` xDEM's
+  Nuth & Kääb shift is reported beside it, in the same convention (:mod:`georay.evaluation.coreg_xdem`,
+  ``alignment.nuth_kaab``; not used for the registered error). Registered error:
   ``H_reg(p) − H*(p) := H(p) − t_z − H*(p − t_xy)``. A rejected alignment earns no credit:
   then H_reg = H.
 - **Aln. MAE** = mean |H_reg − H*| over the pixels paired after registration.
@@ -253,7 +255,7 @@ def headline(metrics: dict) -> dict:
 
 def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, reference_datum=None, dsm_datum=None,
                 k: int | None = None, max_shift_m: float = DEFAULT_MAX_SHIFT_M, log=None, classes_path=None,
-                classes_convention: str | None = None, mask_water: bool = False):
+                classes_convention: str | None = None, mask_water: bool = False, coreg: str | None = None):
     """Read a DSM (and σ, a class raster) and a reference onto the DSM's grid and datum, and score them.
 
     Args:
@@ -265,6 +267,9 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
         classes_path, classes_convention: optional land-cover raster and its convention
             (:func:`georay.evaluation.land_cover.read_cover`).
         mask_water: leave its water cells out of every metric (needs ``classes_path``).
+        coreg: also run this coregistration of the field on the same arrays and masks and report
+            its shift beside the bounded search's (``metrics["alignment"]["nuth_kaab"]``;
+            ``"nuth-kaab"``, needs xDEM: :mod:`georay.evaluation.coreg_xdem`). None: not run.
 
     Returns:
         (:class:`ScoreResult`, inputs dict with files, CRSs, datums and the grid, the DSM's grid).
@@ -278,6 +283,10 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
         raise BadInput(f"--max-shift-m must be a non-negative number of metres, not {max_shift_m}")
     if mask_water and not classes_path:
         raise BadInput("--mask-water needs a class raster (--classes FILE, water = class 9 in the DFC2019 convention)")
+    if coreg:
+        from georay.evaluation import coreg_xdem
+
+        coreg_xdem.require_xdem(coreg)
     inputs = read_scoring_inputs(dsm_path, reference_path, sigma_path, reference_crs, reference_datum, dsm_datum, log)
     grid = inputs.dsm.grid
     cover, classes_info = read_cover(classes_path, grid, classes_convention, log) if classes_path else (None, None)
@@ -286,10 +295,19 @@ def score_files(dsm_path, reference_path, sigma_path=None, reference_crs=None, r
     px = min(grid.pixel_size_m)
     if 0 < max_shift_m < 2 * px and log:
         log(f"--max-shift-m {max_shift_m:g} m is under 2 pixels ({px:g} m): the alignment cannot pass its interior check")
+    if coreg:
+        coreg_xdem.check_crs(grid.crs)
     result = score_arrays(inputs.dsm.data, inputs.reference, grid.pixel_size_m, sigma=inputs.sigma, k=k,
                           max_shift_m=max_shift_m, cover=cover, mask_water=mask_water)
+    bounded = result.metrics["alignment"]
+    if coreg and bounded is not None:  # the same arrays and masks as the bounded search
+        reference = _mask_water(inputs.reference, cover, mask_water)[0]
+        shift = coreg_xdem.nuth_kaab(inputs.dsm.data, reference, grid.transform, grid.crs)
+        bounded["nuth_kaab"] = shift.to_dict(bounded)
+        if shift.reason and log:
+            log(f"--coreg {coreg}: {shift.reason}")
     return result, {**inputs.info, "classes": classes_info, "mask_water": bool(mask_water), "k": int(k),
-                    "k_source": k_source, "max_shift_m": float(max_shift_m)}, grid
+                    "k_source": k_source, "max_shift_m": float(max_shift_m), "coreg": coreg}, grid
 
 
 def control_budget(tags: dict) -> int:
