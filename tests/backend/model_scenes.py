@@ -21,6 +21,9 @@ from georay.camera.rpc_readers import load_rpc
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "pleiades-reunion-pair"
 GROUND_H_M = 2300.0
+#: The tiny network of the model and training tests (K = 12 hypotheses).
+TINY_MODEL = {"backbone": {"channels": 16, "width": 16, "stride": 2}, "num_hypotheses": 12, "token_dim": 16,
+              "corr_groups": 4, "transformer_layers": 1, "unet_width": 8, "mono": {"width": 8}}
 
 
 def cameras(size: int) -> tuple[list[RPCModel], tuple[float, float]]:

@@ -30,7 +30,7 @@ def test_parsing_the_commands_imports_nothing_heavy():
     (["evaluate", "--tiers", "L1", "--seeds", "8990-8990"], "held-out seeds only"),
     (["evaluate", "--seeds", "abc"], "is not a seed range"),
     (["evaluate", "--seeds", "9005-9001"], "runs backwards"),
-    (["evaluate", "--tiers", "L4", "--seeds", "9000"], "not a tier"),
+    (["evaluate", "--tiers", "L9", "--seeds", "9000"], "not a tier"),
     (["calibrate", "--seeds", "8995-9001"], "never used to fit or choose"),
     (["calibrate", "--tier", "L9"], "not a tier"),
 ])

@@ -98,7 +98,7 @@ def test_bad_resolution():
 
 
 def test_interpolated_warp_matches_tracing_every_pixel(pair):
-    from georay.reconstruct.matching import warp_coordinates
+    from georay.reconstruct.photo import warp_coordinates
 
     (ref_img, _), (ref, src) = pair
     h, w = 203, 317  # not multiples of the knot spacing

@@ -18,15 +18,14 @@ from georay.model import Bracket, GeoRayModel, ModelConfig, Window, compute_ray_
 from georay.model.backbones import LoRALinear, TinyViT
 from georay.model.checkpoint import resolve_device
 
-from .model_scenes import cameras, render
+from .model_scenes import TINY_MODEL, cameras, render
 
 SIZE = 64
 REF_WIN = (16, 16, 32, 32)
 SRC_SIZE = (48, 48)
 K = 12
 
-TINY = {"backbone": {"channels": 16, "width": 16, "stride": 2}, "num_hypotheses": K, "token_dim": 16,
-        "corr_groups": 4, "transformer_layers": 1, "unet_width": 8, "mono": {"width": 8}}
+TINY = TINY_MODEL
 
 
 @pytest.fixture(scope="module")

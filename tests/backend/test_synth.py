@@ -94,6 +94,28 @@ def test_outputs_follow_the_contract(l1):
     assert scene["split"] == "train"
 
 
+def test_truth_classes_share_the_dsm_grid_and_match_the_recorded_cover(l1):
+    out, scene = l1
+    with rasterio.open(out / "truth_dsm.tif") as dsm, rasterio.open(out / "truth_classes.tif") as cls:
+        assert (cls.width, cls.height, cls.transform, cls.crs) == (dsm.width, dsm.height, dsm.transform, dsm.crs)
+        assert cls.tags()["GEORAY_CLASS_CONVENTION"] == "georay-synth" and cls.dtypes[0] == "uint8"
+        labels = cls.read(1)
+    codes = {int(k): v for k, v in scene["classes"]["codes"].items()}
+    counts = np.bincount(labels.ravel(), minlength=max(codes) + 1)
+    for code, name in codes.items():
+        assert counts[code] / labels.size == pytest.approx(scene["cover"][name], abs=1e-12)
+    assert scene["cover"]["roof"] > 0  # a peri-urban tile has houses
+
+
+def test_tiers_have_zero_mean_datum_conventions_and_span_what_users_bring():
+    assert all(t.datum_systematic_m == 0.0 for t in TIERS.values())
+    gsd = [t.gsd_m for t in TIERS.values()]
+    conv = [c for t in TIERS.values() for c in t.convergence_deg]
+    assert min(gsd) <= 0.3 and max(gsd) >= 2.0 and min(conv) <= 10.0 and max(conv) >= 45.0
+    three_line = TIERS["L4"]
+    assert three_line.same_pass and three_line.ref_off_nadir_deg[1] <= 5.0 and 20 <= three_line.convergence_deg[0]
+
+
 def test_truth_dsm_is_utm_north_up_and_covers_every_view(l1):
     out, scene = l1
     z, transform, ds = _dsm(out)
@@ -119,9 +141,14 @@ def test_unbiased_rpc_matches_the_rigorous_model(l1):
         c0, r0 = cam.project(lon, lat, h)
         c1, r1 = rpc.project(lon, lat, h + datum)
         assert np.hypot(c1 - c0, r1 - r0).max() < 0.01
-        # the RPC frame really is shifted: truth heights read as RPC heights miss by ~ρ·offset
+        # the RPC frame really is shifted by the recorded offset: the height shift that best
+        # brings the RPC onto the rigorous camera is that offset (least squares along dq/dh)
         c2, r2 = rpc.project(lon, lat, h)
-        assert np.hypot(c2 - c0, r2 - r0).max() > 0.05
+        c3, r3 = rpc.project(lon, lat, h + 1.0)
+        dq = np.stack([c3 - c2, r3 - r2], axis=1)
+        miss = np.stack([c0 - c2, r0 - r2], axis=1)
+        shift = float(np.sum(miss * dq) / np.sum(dq * dq))
+        assert abs(shift - datum) < 0.01
 
 
 def test_delivered_rpc_carries_the_recorded_bias(l1):

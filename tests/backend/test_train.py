@@ -15,10 +15,7 @@ from georay.model import load_model
 from georay.training.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
 from georay.training.train import SEED_LOSS_WEIGHTS, TrainConfig, compute_losses, lr_factor, train
 
-from .model_scenes import make_tile
-
-TINY_MODEL = {"backbone": {"channels": 16, "width": 16, "stride": 2}, "num_hypotheses": 12, "token_dim": 16,
-              "corr_groups": 4, "transformer_layers": 1, "unet_width": 8, "mono": {"width": 8}}
+from .model_scenes import TINY_MODEL, make_tile
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +47,7 @@ def test_config_uses_the_seed_loss_weights_and_refuses_unknown_keys(tiles, tmp_p
 
 
 @pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
-                                  "embedded_default_stage2.json"])
+                                  "embedded_default_stage2.json", "transfer_stage_a.json", "transfer_stage_b.json"])
 def test_shipped_configs_build_their_models(name, tmp_path):
     from pathlib import Path
 
@@ -66,6 +63,13 @@ def test_shipped_configs_build_their_models(name, tmp_path):
         from georay.model.checkpoint import read_checkpoint
 
         assert read_checkpoint(default_model_path())[0].to_dict() == ModelConfig.from_dict(cfg.model).to_dict()
+    if name.startswith("transfer_stage"):  # they go on from the embedded default's weights, with the cascade
+        from georay.embedded import default_model_path
+        from georay.model.checkpoint import read_checkpoint
+
+        built = ModelConfig.from_dict(cfg.model)
+        assert built.cascade.enabled and cfg.sampler["refine_p"] > 0 and cfg.sampler["views"][0] == 2
+        assert read_checkpoint(default_model_path())[0].weights_layout() == built.weights_layout()
 
 
 def test_held_out_seeds_are_refused(tmp_path):
@@ -121,7 +125,9 @@ def test_losses_reward_the_truth(tiles):
     perfect["datum_rel_m"] = t.flatten().median()[None]
     k = batch["offsets_m"].shape[1]
     # π equal to the truth's split between its two neighbouring hypotheses
-    u = ((t - batch["offsets_m"][:, :1, None]) / batch["step_m"]).clamp(0, k - 1)
+    from georay.model.batch import ray_offsets
+
+    u = ((t - ray_offsets(batch)[:, 0]) / batch["step_m"]).clamp(0, k - 1)
     lo = u.floor().long().clamp(max=k - 2)
     two_hot = torch.zeros(1, k, *t.shape[1:])
     two_hot.scatter_(1, lo[:, None], (1 - (u - lo))[:, None])

@@ -17,7 +17,7 @@ HELP = "fit a model's sigma calibration on synthetic tiles below the held-out se
 def add_arguments(p) -> None:
     """Declare the command's options."""
     p.add_argument("--model", default=None, help="model file to calibrate (default: the embedded GeoRay model)")
-    p.add_argument("--tier", default="L1", help="tier of the calibration tiles: L1, L2 or L3 (default L1)")
+    p.add_argument("--tier", default="L1", help="tier of the calibration tiles: L1 … L5 (default L1)")
     p.add_argument("--seeds", default="8000-8015",
                    help="inclusive seed range A-B of tiles the model was not trained on, all below the "
                         "held-out seeds (default 8000-8015)")

@@ -17,7 +17,7 @@ def add_arguments(p) -> None:
     p.add_argument("--models", nargs="+", required=True, help="model files to compare")
     p.add_argument("--tiles", required=True,
                    help="folder of <tier>_<seed> tiles and per-model reconstructions (made there when missing)")
-    p.add_argument("--tier", default="L1", help="tier of the validation tiles: L1, L2 or L3 (default L1)")
+    p.add_argument("--tier", default="L1", help="tier of the validation tiles: L1 … L5 (default L1)")
     p.add_argument("--seeds", default="8000-8015",
                    help="inclusive seed range A-B of tiles none of the models was trained on, all below the "
                         "held-out seeds (default 8000-8015)")

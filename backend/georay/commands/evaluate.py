@@ -18,7 +18,7 @@ def add_arguments(p) -> None:
     from georay.evaluation.benchmark import METHODS
 
     p.add_argument("--model", default=None, help="model file (default: the embedded GeoRay model)")
-    p.add_argument("--tiers", nargs="+", default=["L1", "L2", "L3"], help="tiers to evaluate (default L1 L2 L3)")
+    p.add_argument("--tiers", nargs="+", default=None, help="tiers to evaluate (default: every tier, L1 … L5)")
     p.add_argument("--seeds", default=None, help="inclusive range A-B (or one seed) of held-out seeds only "
                    "(default: the first ten held-out seeds, HELD_OUT_SEED of georay.synth.tiers and up)")
     p.add_argument("--size", type=int, default=512, help="tile width and height in pixels (default 512)")
@@ -34,7 +34,7 @@ def run(args, reporter) -> dict:
     from georay.embedded import default_model_path
     from georay.errors import BadInput
     from georay.evaluation import benchmark
-    from georay.synth.tiers import HELD_OUT_SEED, get_tier
+    from georay.synth.tiers import HELD_OUT_SEED, TIERS, get_tier
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -45,7 +45,7 @@ def run(args, reporter) -> dict:
             raise BadInput(f"--render-only: {out / 'results.json'} does not exist; run the evaluation first")
         reporter.log(benchmark.rerender(out))
         return outputs
-    tiers = [get_tier(t).name for t in args.tiers]
+    tiers = [get_tier(t).name for t in (args.tiers or TIERS)]
     seeds = args.seeds or f"{HELD_OUT_SEED}-{HELD_OUT_SEED + 9}"
     model = str(args.model or default_model_path())
     if not Path(model).is_file() and any(benchmark.METHODS[m][0] == "network" for m in args.methods):

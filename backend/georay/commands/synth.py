@@ -11,7 +11,8 @@ HELP = "make a synthetic satellite tile: RPC views, truth DSM, per-view truth he
 
 def add_arguments(p):
     p.add_argument("--tier", required=True, help="L1 (in-domain, ~30° convergence), L2 (new region, 15-20°), "
-                   "L3 (0.3 m city, oblique ~40°)")
+                   "L3 (0.3 m city, oblique ~40°), L4 (2.5 m three-line camera, ±22°, mountains), "
+                   "L5 (1 m, multi-date, 10-45°)")
     p.add_argument("--seed", required=True, help="integer seed; the high seeds (from HELD_OUT_SEED "
                    "of georay.synth.tiers) are held out for evaluation")
     p.add_argument("--size", default="512", help="image width and height in pixels (default 512)")

@@ -7,7 +7,7 @@ HELP = "make many synthetic tiles in parallel processes (DIR/<tier>_<seed>/ each
 
 
 def add_arguments(p):
-    p.add_argument("--tier", required=True, help="L1, L2 or L3")
+    p.add_argument("--tier", required=True, help="L1 … L5 (see georay.synth.tiers)")
     p.add_argument("--seeds", required=True, help="inclusive seed range A-B (or one seed); the high seeds (from "
                    "HELD_OUT_SEED of georay.synth.tiers) are held out")
     p.add_argument("--out", required=True, help="output folder; each tile goes to OUT/<tier>_<seed>/")

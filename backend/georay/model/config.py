@@ -62,6 +62,31 @@ class MonoConfig:
 
 
 @dataclass
+class CascadeConfig:
+    """Coarse-to-fine height search in image units (DESIGN.md §4.1).
+
+    Off (``enabled`` false, models trained before it): one pass of K hypotheses spread over the
+    window's bracket. On: a coarse stage over the bracket at the pyramid level f (images reduced
+    f times, f a power of two) at which neighbouring hypotheses are at most ``coarse_spacing_px``
+    apart in the most oblique view, then one refinement stage per level f/2, …, 1 (at least one),
+    each with K per-pixel hypotheses around the previous stage's height, ``fine_spacing_px``
+    apart at its level. K and the work per window stay the same whatever the bracket, GSD and
+    convergence.
+
+    Attributes:
+        enabled: use the cascade.
+        coarse_spacing_px: largest hypothesis spacing of the coarse stage, px of its level.
+        fine_spacing_px: hypothesis spacing of a refinement stage, px of its level.
+        min_level_px: smallest window side (px) a pyramid level may have; caps f.
+    """
+
+    enabled: bool = False
+    coarse_spacing_px: float = 1.5
+    fine_spacing_px: float = 1.0
+    min_level_px: int = 32
+
+
+@dataclass
 class ModelConfig:
     """The whole GeoRay network (DESIGN.md §4).
 
@@ -73,10 +98,12 @@ class ModelConfig:
         unet_width: channels of the relief-head UNet.
         fusion: ``learned`` | ``mv-only`` | ``mono-only`` | ``fixed:W`` (Eq. fusion).
         datum: ``full`` | ``anchor-only`` | ``none`` (Eqs. datumhead, datumlevel).
+        cascade: the coarse-to-fine search (:class:`CascadeConfig`).
     """
 
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     mono: MonoConfig = field(default_factory=MonoConfig)
+    cascade: CascadeConfig = field(default_factory=CascadeConfig)
     num_hypotheses: int = 32
     token_dim: int = 32
     corr_groups: int = 8
@@ -89,13 +116,22 @@ class ModelConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def weights_layout(self) -> dict[str, Any]:
+        """The fields that shape the weights (not the search or the default modes): two
+        configurations with one layout can load each other's weights."""
+        d = self.to_dict()
+        for key in ("cascade", "fusion", "datum"):
+            d.pop(key)
+        return d
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
         d = dict(d)
         backbone = build_dataclass(BackboneConfig, d.pop("backbone", {}), "model.backbone")
         mono = build_dataclass(MonoConfig, d.pop("mono", {}), "model.mono")
+        cascade = build_dataclass(CascadeConfig, d.pop("cascade", {}), "model.cascade")
         cfg = build_dataclass(cls, d, "model")
-        cfg.backbone, cfg.mono = backbone, mono
+        cfg.backbone, cfg.mono, cfg.cascade = backbone, mono, cascade
         cfg.validate()
         return cfg
 
@@ -115,6 +151,9 @@ class ModelConfig:
             raise BadInput(f"backbone channels ({b.channels}) must be a multiple of corr_groups ({self.corr_groups})")
         if self.token_dim % self.transformer_heads:
             raise BadInput("token_dim must be a multiple of transformer_heads")
+        c = self.cascade
+        if not (c.coarse_spacing_px > 0 and c.fine_spacing_px > 0 and c.min_level_px >= 8):
+            raise BadInput("model.cascade: spacings must be positive and min_level_px at least 8")
         parse_fusion(self.fusion)
         if self.datum not in DATUM_MODES:
             raise BadInput(f"datum mode must be one of {DATUM_MODES}, not {self.datum!r}")

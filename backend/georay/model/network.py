@@ -21,71 +21,22 @@ import torch.nn.functional as F
 from torch import nn
 
 from georay.model.backbones import DepthAnythingPrior, build_backbone, standardise_image
+from georay.model.batch import (  # noqa: F401  (the batch helpers are part of this module's interface)
+    BATCH_KEYS,
+    CENTRE_KEY,
+    collate,
+    common_size,
+    make_batch,
+    per_ray,
+    ray_offsets,
+    relative_to_rays,
+)
 from georay.model.config import ModelConfig, parse_fusion
 from georay.model.heads import DatumHead, MonoBranch, RayTransformer, ReliefHead
-from georay.model.rays import Bracket, RayGeometry, Window, compute_ray_geometry
-
-#: Keys of a model batch (see :func:`make_batch`).
-BATCH_KEYS = ("ref_image", "src_images", "grid", "grid_valid", "rho_px_per_m", "angle_deg", "gsd_m",
-              "offsets_m", "step_m", "h_centre_m")
+from georay.model.rays import Bracket, Window, compute_ray_geometry
 
 #: Entries of the geometry token, in order (all invariant to a vertical-origin shift).
 GEOMETRY_TOKEN_ENTRIES = ("t_rel", "step_m", "rho_step_px", "angle_deg", "gsd_m")
-
-
-def make_batch(ref_image: np.ndarray, src_images: list[np.ndarray], geometry: RayGeometry) -> dict[str, torch.Tensor]:
-    """One sample (B = 1) of model input from crops and their ray geometry.
-
-    Args:
-        ref_image: [H, W] reference crop (digital numbers), the window of ``geometry``.
-        src_images: S source crops [Hs, Ws], all of one size, in the order of the source RPCs.
-        geometry: :func:`georay.model.rays.compute_ray_geometry` of these windows.
-
-    Returns:
-        ref_image [1, 1, H, W] f32; src_images [1, S, 1, Hs, Ws] f32; grid [1, S, K, Ho, Wo, 2]
-        f32; grid_valid [1, S, K, Ho, Wo] bool; rho_px_per_m [1, S, Ho, Wo] f32; angle_deg
-        [1, S] f32; gsd_m [1, S + 1] f32; offsets_m [1, K] f32; step_m [1] f32; h_centre_m [1] f64.
-    """
-    shapes = {np.shape(s) for s in src_images}
-    if len(shapes) != 1:
-        raise ValueError(f"source crops must share one size, got {sorted(shapes)}")
-    f32 = torch.float32
-    return {
-        "ref_image": torch.as_tensor(np.asarray(ref_image, np.float32))[None, None],
-        "src_images": torch.as_tensor(np.stack([np.asarray(s, np.float32) for s in src_images]))[None, :, None],
-        "grid": torch.as_tensor(geometry.grid, dtype=f32)[None],
-        "grid_valid": torch.as_tensor(geometry.grid_valid)[None],
-        "rho_px_per_m": torch.as_tensor(geometry.rho_px_per_m, dtype=f32)[None],
-        "angle_deg": torch.as_tensor(geometry.angle_deg, dtype=f32)[None],
-        "gsd_m": torch.as_tensor(geometry.gsd_m, dtype=f32)[None],
-        "offsets_m": torch.as_tensor(geometry.offsets_m, dtype=f32)[None],
-        "step_m": torch.tensor([geometry.step_m], dtype=f32),
-        "h_centre_m": torch.tensor([geometry.h_centre_m], dtype=torch.float64),
-    }
-
-
-def _common_size(images: list[np.ndarray], windows: list[Window]):
-    """Source crops of different sizes → one size (zeros at the bottom and right), windows grown to match.
-
-    Returns:
-        (padded crops, grown windows, original (height, width) of each crop).
-    """
-    hh = max(np.shape(i)[0] for i in images)
-    ww = max(np.shape(i)[1] for i in images)
-    out_i, out_w, sizes = [], [], []
-    for img, win in zip(images, windows):
-        img = np.asarray(img)
-        if img.shape != (win.height, win.width):
-            raise ValueError(f"source crop of shape {img.shape} for window {win}")
-        out_i.append(np.pad(img, ((0, hh - img.shape[0]), (0, ww - img.shape[1]))))
-        out_w.append(Window(win.col0, win.row0, ww, hh))
-        sizes.append(img.shape)
-    return out_i, out_w, sizes
-
-
-def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """Concatenate B = 1 batches (same sizes, S and K) along the batch dimension."""
-    return {k: torch.cat([s[k] for s in samples]) for k in samples[0]}
 
 
 def masked_median(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -121,19 +72,21 @@ class RayFieldSampler(nn.Module):
 def geometry_token(batch: dict[str, torch.Tensor], ho: int, wo: int) -> torch.Tensor:
     """The per-hypothesis geometry token of every view (DESIGN.md §4.2).
 
-    Entries (:data:`GEOMETRY_TOKEN_ENTRIES`): hypothesis coordinate relative to the bracket
+    Entries (:data:`GEOMETRY_TOKEN_ENTRIES`): hypothesis coordinate relative to the middle of the
+    ray's hypotheses (the bracket centre, or the ray's own in a refinement stage)
     t = offset / half-width ∈ (−1, 1); its step (m); ρ_i·step (px of track per step); the pairwise
     convergence angle (deg); the reference GSD (m). None depends on the vertical origin.
 
     Returns:
         [B, S, K, 5, Ho, Wo] float32.
     """
-    off, step = batch["offsets_m"], batch["step_m"]
-    b, k = off.shape
+    off, step = ray_offsets(batch), batch["step_m"]
+    b, k = off.shape[:2]
     s = batch["angle_deg"].shape[1]
     half = 0.5 * k * step
     ones = off.new_ones(b, s, k, ho, wo)
-    t = (off / half[:, None])[:, None, :, None, None] * ones
+    rel = off if CENTRE_KEY not in batch else off - batch[CENTRE_KEY][:, None]
+    t = (rel / half[:, None, None, None])[:, None] * ones
     st = step[:, None, None, None, None] * ones
     rho_step = (batch["rho_px_per_m"] * step[:, None, None, None])[:, :, None] * ones
     ang = batch["angle_deg"][:, :, None, None, None] * ones
@@ -291,7 +244,7 @@ class GeoRayModel(nn.Module):
                                           batch["gsd_m"])
         logits, ray_feat = self.ray_transformer(tokens)
         pi = logits.softmax(dim=1)
-        off = batch["offsets_m"][:, :, None, None]
+        off = ray_offsets(batch)
         step = batch["step_m"]
         h_soft = (pi * off).sum(1)
         spread = ((pi * (off - h_soft[:, None]).square()).sum(1) + 1e-12).sqrt() / step[:, None, None]
@@ -300,15 +253,16 @@ class GeoRayModel(nn.Module):
         vis = visible.mean(1)
         ctx = (pi[:, :, None] * ray_feat).sum(1)  # [B, D, Ho, Wo]
         half = (0.5 * k * step)[:, None, None]
-        scal = torch.stack([h_soft / half, entropy, spread, vis], dim=1)
+        t_soft = relative_to_rays(batch, h_soft) / half
+        scal = torch.stack([t_soft, entropy, spread, vis], dim=1)
         dh, sigma_mv = self.relief_head(torch.cat([scal, ctx, ref_feat], dim=1), step)
         h_mv = h_soft + dh
         valid = vis > 0.5
 
         h_mono, sigma_mono, r_std, mono_scale = self.mono(ref_feat, ref, batch["gsd_m"][:, 0])
         z_inv = torch.cat([masked_mean(ctx, valid), masked_mean(scal[:, 1:], valid), masked_mean(peak[:, None], valid),
-                           (masked_mean((h_soft / half)[:, None].square(), valid)
-                            - masked_mean((h_soft / half)[:, None], valid).square()).clamp_min(0).sqrt()], dim=1)
+                           (masked_mean(t_soft[:, None].square(), valid)
+                            - masked_mean(t_soft[:, None], valid).square()).clamp_min(0).sqrt()], dim=1)
         med_mv = masked_median(h_mv, valid)
         med_mono = masked_median(h_mono, valid)
         anchor = (med_mv - med_mono).detach()
@@ -352,21 +306,39 @@ class GeoRayModel(nn.Module):
         Returns:
             numpy dict on the output grid [Ho, Wo] = (H, W) // stride, whose pixel (i, j) is the
             reference pixel (``cols[i, j]``, ``rows[i, j]``) of the full image: ``height_m``
-            (float64, metres above the WGS84 ellipsoid; a trained datum head also removes the
-            systematic RPC-vs-truth offset it learnt), ``sigma_m`` (m, 1σ), ``fusion_weight``
+            (float64, metres above the WGS84 ellipsoid, in the frame the RPCs define, less the
+            readout bias the datum head learnt), ``sigma_m`` (m, 1σ), ``fusion_weight``
             (w of Eq. fusion), ``h_mono_m`` (centred monocular relief, m) (float32),
-            ``valid`` (bool), ``cols``, ``rows`` (float64), and ``datum_rel_m`` (float).
+            ``valid`` (bool), ``cols``, ``rows`` (float64), ``datum_rel_m`` (float) and, with the
+            cascade (``cfg.cascade.enabled``), ``stages`` (level, step, K of each stage).
         """
         if not isinstance(bracket, Bracket):
             bracket = Bracket(float(bracket[0]), float(bracket[1]))
-        src_images, src_windows, sizes = _common_size(list(src_images), [Window.of(w) for w in src_windows])
-        geo = compute_ray_geometry(ref_rpc, list(src_rpcs), ref_window, src_windows, bracket,
-                                   self.num_hypotheses, self.stride)
+        ref_window = Window.of(ref_window)
+        src_images, src_windows, sizes = common_size(list(src_images), [Window.of(w) for w in src_windows])
+        device = torch.device(device) if device is not None else next(self.parameters()).device
+        if not self.cfg.cascade.enabled:
+            return self.run_stage(ref_image, src_images, ref_rpc, list(src_rpcs), ref_window, src_windows, sizes,
+                                  bracket, fusion, datum, device)
+        from georay.model.cascade import infer_cascade
+
+        out, stages = infer_cascade(self, ref_image, src_images, ref_rpc, list(src_rpcs), ref_window, src_windows,
+                                    sizes, bracket, fusion, datum, device)
+        out["stages"] = stages
+        return out
+
+    def run_stage(self, ref_image, src_images, ref_rpc, src_rpcs, ref_window: Window, src_windows, sizes,
+                  bracket: Bracket, fusion, datum, device, ray_centre_m=None, ray_step_m=None) -> dict:
+        """One pass of the network over one window (sources of one size, their own sizes in
+        ``sizes``): the hypotheses spread over ``bracket``, or per ray around ``ray_centre_m``
+        (m relative to the bracket centre) ``ray_step_m`` apart. Numpy outputs as :meth:`infer`'s,
+        plus ``h_mv_rel_m`` and ``height_rel_m`` (float64, relative to the bracket centre)."""
+        geo = compute_ray_geometry(ref_rpc, src_rpcs, ref_window, src_windows, bracket, self.num_hypotheses,
+                                   self.stride, ray_centre_m=ray_centre_m, ray_step_m=ray_step_m)
         for i, ((h_i, w_i), win) in enumerate(zip(sizes, src_windows)):
             # rays that land in the zero padding of a smaller crop see nothing
             g = geo.grid[i]
             geo.grid_valid[i] &= (g[..., 0] <= 2.0 * w_i / win.width - 1.0) & (g[..., 1] <= 2.0 * h_i / win.height - 1.0)
-        device = torch.device(device) if device is not None else next(self.parameters()).device
         batch = {k: v.to(device) for k, v in make_batch(ref_image, src_images, geo).items()}
         was_training = self.training
         self.eval()
@@ -375,6 +347,8 @@ class GeoRayModel(nn.Module):
         finally:
             self.train(was_training)
         res = {k: out[k][0].cpu().numpy() for k in ("height_m", "sigma_m", "fusion_weight", "h_mono_m", "valid")}
+        res["h_mv_rel_m"] = out["h_mv_rel_m"][0].double().cpu().numpy()
+        res["height_rel_m"] = out["height_rel_m"][0].double().cpu().numpy()
         res["cols"], res["rows"] = geo.ref_cols, geo.ref_rows
         res["datum_rel_m"] = float(out["datum_rel_m"][0])
         return res

@@ -94,8 +94,11 @@ class RayGeometry:
         angle_deg: [S] convergence angle between the reference and each source line of sight at
             the window centre, degrees.
         gsd_m: [N] ground sample distance of each view at its window centre, m/px (view 0 = ref).
-        offsets_m: [K] hypotheses relative to the bracket centre, metres.
+        offsets_m: [K] hypotheses relative to the bracket centre, metres, the same for every ray;
+            or [K, Ho, Wo], each ray's own (a refinement stage of the cascade).
         step_m: hypothesis step, metres.
+        centre_m: None, or [Ho, Wo] the middle of each ray's own hypotheses relative to the
+            bracket centre (with per-ray ``offsets_m``).
         h_centre_m: the bracket centre, metres (RPC frame): the only non-invariant quantity.
         ref_cols, ref_rows: [Ho, Wo] reference pixel coordinates (full image) of the rays.
     """
@@ -110,6 +113,14 @@ class RayGeometry:
     h_centre_m: float
     ref_cols: np.ndarray
     ref_rows: np.ndarray
+    centre_m: np.ndarray | None = None
+
+
+def ray_hypotheses(centre_m: np.ndarray, step_m: float, k: int) -> np.ndarray:
+    """[K, Ho, Wo] per-ray hypotheses: K offsets ``step_m`` apart, centred on each ray's
+    ``centre_m`` [Ho, Wo] (all relative to the bracket centre, so shift-invariant)."""
+    ladder = (np.arange(k, dtype=np.float64) + 0.5 - 0.5 * k) * float(step_m)
+    return np.asarray(centre_m, dtype=np.float64)[None] + ladder[:, None, None]
 
 
 def reference_pixels(window: Window, stride: int) -> tuple[np.ndarray, np.ndarray]:
@@ -180,6 +191,8 @@ def compute_ray_geometry(
     bracket: Bracket,
     num_hypotheses: int,
     stride: int,
+    ray_centre_m: np.ndarray | None = None,
+    ray_step_m: float | None = None,
 ) -> RayGeometry:
     """Sampling grids, disparity rates and view geometry of one window (Eqs. ray, disprate).
 
@@ -191,6 +204,9 @@ def compute_ray_geometry(
         bracket: height bracket, metres, RPC frame.
         num_hypotheses: K.
         stride: reference pixels per output pixel (the network's feature stride).
+        ray_centre_m, ray_step_m: a refinement stage: K hypotheses ``ray_step_m`` apart around
+            each ray's ``ray_centre_m`` [Ho, Wo] (metres relative to the bracket centre) instead
+            of K spread over the bracket.
 
     Returns:
         :class:`RayGeometry` with Ho = height // stride, Wo = width // stride.
@@ -202,7 +218,15 @@ def compute_ray_geometry(
     src_windows = [Window.of(w) for w in src_windows]
     k = int(num_hypotheses)
     cols, rows = reference_pixels(ref_window, stride)
-    h = bracket.hypotheses_m(k)[:, None, None] + np.zeros_like(cols)  # [K, Ho, Wo]
+    if ray_centre_m is None:
+        offsets, step = bracket.offsets_m(k), bracket.step_m(k)
+        h = bracket.hypotheses_m(k)[:, None, None] + np.zeros_like(cols)  # [K, Ho, Wo]
+    else:
+        if np.shape(ray_centre_m) != cols.shape or not (ray_step_m and ray_step_m > 0):
+            raise ValueError(f"ray centres of shape {np.shape(ray_centre_m)} for an output grid {cols.shape}, "
+                             f"step {ray_step_m}")
+        offsets, step = ray_hypotheses(ray_centre_m, ray_step_m, k), float(ray_step_m)
+        h = bracket.centre_m + offsets
     lon, lat, ok = ref_rpc.localize(cols + 0 * h, rows + 0 * h, h, return_status=True)
     grids, valids, rhos, angles = [], [], [], []
     c_col = ref_window.col0 + 0.5 * ref_window.width
@@ -227,6 +251,6 @@ def compute_ray_geometry(
     return RayGeometry(
         grid=np.stack(grids), grid_valid=np.stack(valids), rho_px_per_m=np.stack(rhos),
         angle_deg=np.array(angles, dtype=np.float64), gsd_m=np.array(gsds, dtype=np.float64),
-        offsets_m=bracket.offsets_m(k), step_m=bracket.step_m(k), h_centre_m=h_c,
-        ref_cols=cols, ref_rows=rows,
+        offsets_m=offsets, step_m=step, h_centre_m=h_c, ref_cols=cols, ref_rows=rows,
+        centre_m=None if ray_centre_m is None else np.asarray(ray_centre_m, dtype=np.float64),
     )

@@ -49,10 +49,13 @@ class NetworkEstimator:
 class SweepEstimator:
     """Classical plane sweep (NCC, winner-take-all with parabolic refinement): a baseline.
 
-    σ is the hypothesis step over the square root of the cost curvature, a common proxy.
+    It searches like the network's cascade (:mod:`georay.reconstruct.sweep_cascade`): a coarse
+    stage over the window's bracket at the level where hypotheses are at most 1.5 px apart,
+    then per-pixel refinements down to full resolution. σ is the hypothesis step over the square
+    root of the cost curvature, a common proxy.
 
     Args:
-        steps: height hypotheses spread evenly over the window's bracket.
+        steps: height hypotheses per stage.
         patch: NCC patch side, pixels.
     """
 
@@ -62,40 +65,18 @@ class SweepEstimator:
     sigma_scale, sigma_floor_m = 1.0, 0.0  # no σ calibration
 
     def __init__(self, steps: int, patch: int = 7):
+        from georay.model.config import CascadeConfig
+
         self.steps = steps
         self.patch = patch
+        self.cascade = CascadeConfig(enabled=True)
 
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket):
         """Heights (m, RPC frame, NaN where the match is weak) and σ (m), float64 [H, W]."""
-        heights = np.linspace(bracket[0], bracket[1], self.steps)
-        mean = self._mean_ncc(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, heights)
-        k = np.argmax(mean, axis=0)
-        kk = np.clip(k, 1, self.steps - 2)
-        a, b, c = (np.take_along_axis(mean, (kk + d)[None], 0)[0] for d in (-1, 0, 1))
-        den = a - 2 * b + c
-        safe = np.where(den < -1e-9, den, -1.0)
-        frac = np.where(den < -1e-9, np.clip(0.5 * (a - c) / safe, -0.5, 0.5), 0.0)
-        step = heights[1] - heights[0]
-        height = heights[kk] + frac * step
-        peak = np.take_along_axis(mean, k[None], 0)[0]
-        good = (peak > 0.3) & (k > 0) & (k < self.steps - 1)
-        sigma = step / np.sqrt(np.maximum(-den, 1e-3))
-        return np.where(good, height, np.nan), sigma
+        from georay.reconstruct.sweep_cascade import cascade_sweep
 
-    def _mean_ncc(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, heights):
-        """[steps, H, W] NCC averaged over the source views that see each pixel; −1 where none does."""
-        from georay.reconstruct.matching import ncc_volume
-
-        c0, r0, w, h = ref_window
-        ref = ref_rpc.crop(c0, r0)
-        score = np.zeros((self.steps, h, w))
-        count = np.zeros((self.steps, h, w))
-        for img, rpc, win in zip(src_imgs, src_rpcs, src_windows):
-            v = ncc_volume(ref_img, ref, img, rpc.crop(win[0], win[1]), heights, patch=self.patch)
-            ok = np.isfinite(v)
-            score += np.where(ok, v, 0)
-            count += ok
-        return np.where(count > 0, score / np.maximum(count, 1), -1.0)
+        return cascade_sweep(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, self.steps,
+                             self.cascade, self.patch)
 
 
 _ESTIMATORS: dict = {}

@@ -39,7 +39,8 @@ class ReconstructJob:
         pointing_correction: correct each source view's pointing to the reference first.
         calibrate_sigma: apply the model's σ calibration (fitted by ``georay calibrate``), if it has one.
         estimator: one of :data:`ESTIMATORS`.
-        sweep_steps: height hypotheses of the plane-sweep baseline.
+        sweep_steps: height hypotheses per stage of the plane-sweep baseline (it searches coarse to
+            fine like the network's cascade, :mod:`georay.reconstruct.sweep_cascade`).
         scheduler: None (in-process), ``threads``, ``local`` or ``tcp://host:port`` (Dask).
         workers: workers of ``threads`` / ``local``; None = the CPU cores.
         extra_tags: further GeoTIFF tags for both outputs.
@@ -63,7 +64,7 @@ class ReconstructJob:
     pointing_correction: bool = True
     calibrate_sigma: bool = True
     estimator: str = "network"
-    sweep_steps: int = 64
+    sweep_steps: int = 32
     scheduler: str | None = None
     workers: int | None = None
     extra_tags: dict = field(default_factory=dict)

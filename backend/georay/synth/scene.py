@@ -237,6 +237,10 @@ def _make(tier: Tier, seed: int, size_px: int, n_views: int, out: Path, bias_px,
     write_geotiff(out / "truth_dsm.tif", z.astype(np.float32), crs=f"EPSG:{site.epsg}",
                   transform=site.grid.transform, nodata=NODATA, units="metre",
                   tags={"GEORAY_SYNTH": f"{tier.name} seed {seed}", "VERTICAL": "WGS84 ellipsoid, truth frame"})
+    # the cover class of every truth cell, for scores by land cover (georay score --classes)
+    write_geotiff(out / "truth_classes.tif", surface.label.astype(np.uint8), crs=f"EPSG:{site.epsg}",
+                  transform=site.grid.transform, nodata=None, overviews=False, tags={"GEORAY_SYNTH": f"{tier.name} seed {seed}",
+                                                       "GEORAY_CLASS_CONVENTION": "georay-synth"})
     pairs = _pairs(views, unbiased_rpcs, size_px, site.base_h + delivery.datum, target)
     scene = _scene_record(tier, seed, size_px, n_views, site, delivery, z, surface, views, pairs)
     write_json(out / SCENE_FILE, scene)
@@ -322,6 +326,15 @@ def _pairs(views: list[dict], rpcs: list[RPCModel], size_px: int, h_rpc: float, 
     return pairs
 
 
+def _datum_convention(systematic: float) -> str:
+    """scene.json's words for the tile's datum offset."""
+    if systematic == 0.0:
+        return ("zero-mean: a random vendor bias per tile, which ground control fixes; no fixed per-tier offset "
+                "(no image can reveal one)")
+    return (f"a fixed {systematic:+.2f} m asked for (--datum-offset-m: a benchmark whose truth sits a constant "
+            "away from its RPCs; one control point fixes it) plus the zero-mean random part")
+
+
 def _scene_record(tier: Tier, seed: int, size_px: int, n_views: int, site: _Site, delivery: _Delivery,
                   z: np.ndarray, surface, views: list[dict], pairs: list[dict]) -> dict:
     """The scene.json content."""
@@ -338,8 +351,11 @@ def _scene_record(tier: Tier, seed: int, size_px: int, n_views: int, site: _Site
         "height_range_m": {"min": float(z.min()), "max": float(z.max())},
         "rpc_height_range_m": {"min": h_band[0] + datum, "max": h_band[1] + datum},
         "datum_offset_m": {"systematic": delivery.systematic, "random": delivery.random_part, "total": datum,
-                           "meaning": "h_rpc = h_truth + total"},
+                           "meaning": "h_rpc = h_truth + total",
+                           "convention": _datum_convention(delivery.systematic)},
         "bias_px": delivery.bias_px,
+        "classes": {"file": "truth_classes.tif", "convention": "georay-synth",
+                    "codes": {str(k): name for k, name in CLASS_NAMES.items()}},
         "dsm": {"file": "truth_dsm.tif", "width": grid.width, "height": grid.height, "cell_m": tier.gsd_m,
                 "west_m": float(grid.west_m), "north_m": float(grid.north_m)},
         "cover": {CLASS_NAMES[k]: float(label_counts[k] / surface.label.size) for k in CLASS_NAMES},

@@ -8,6 +8,16 @@
   convergence 15–20°.
 - **L3** another sensor GSD (0.3 m, WorldView-3-like), dense city (towers up to ~80 m, street
   grid, rivers, parking lots), strongly oblique views from different dates, convergence ~40°.
+- **L4** a three-line camera (2.5 m GSD, ALOS-PRISM / ZY-3-like): a nadir reference with fore and
+  aft views about 22° away on one pass, over mountain valleys with up to ~500 m of relief in a tile.
+- **L5** the spread between them: 1 m GSD, views from different dates at any convergence from 10°
+  to 45°, rugged arid uplands.
+
+Datum convention (DESIGN.md §5): the RPC frame differs from the truth frame by a random height
+offset per tile, zero-mean (``datum_systematic_m`` = 0 on every tier), the vendor bias that
+ground control fixes. No image can reveal a fixed offset, so a tier has none: a model trained
+here returns heights in the frame its RPCs define. (``georay synth --datum-offset-m`` still
+sets one, to imitate a benchmark whose truth sits a constant away from its RPCs.)
 
 Seeds below 9000 are for training and tuning; seeds 9000 and up are held out for evaluation.
 """
@@ -45,7 +55,7 @@ class Tier:
     """Imaging and scene parameters of one tier.
 
     Attributes:
-        name: ``L1``, ``L2`` or ``L3``.
+        name: ``L1`` … ``L5``.
         style: scene style (``periurban``, ``arid``, ``city``).
         regions: where tiles are drawn from.
         gsd_m: nadir ground sample distance (m).
@@ -55,8 +65,9 @@ class Tier:
         convergence_deg: range of the convergence angle between the reference and each other view.
         same_pass: all views from one orbit pass (along-track stereo) rather than different dates.
         max_building_m: tallest building (m).
-        datum_systematic_m: the tier's fixed RPC-frame minus truth-frame height offset (m).
-        datum_random_m: standard deviation of the random part of the offset (m).
+        datum_systematic_m: a fixed RPC-frame minus truth-frame height offset (m): 0 on every tier
+            (see the module docstring; no image can reveal it).
+        datum_random_m: standard deviation of the zero-mean random offset of each tile (m).
     """
 
     name: str
@@ -84,7 +95,7 @@ TIERS: dict[str, Tier] = {
         ),
         gsd_m=0.5, altitude_m=(675e3, 694e3), ref_off_nadir_deg=(2.0, 12.0), max_off_nadir_deg=30.0,
         convergence_deg=(27.0, 33.0), same_pass=True, max_building_m=22.0,
-        datum_systematic_m=1.2, datum_random_m=0.3,
+        datum_systematic_m=0.0, datum_random_m=0.3,
     ),
     "L2": Tier(
         name="L2", style="arid",
@@ -96,7 +107,7 @@ TIERS: dict[str, Tier] = {
         ),
         gsd_m=0.5, altitude_m=(600e3, 700e3), ref_off_nadir_deg=(0.0, 15.0), max_off_nadir_deg=25.0,
         convergence_deg=(15.0, 20.0), same_pass=False, max_building_m=12.0,
-        datum_systematic_m=-1.5, datum_random_m=0.3,
+        datum_systematic_m=0.0, datum_random_m=0.3,
     ),
     "L3": Tier(
         name="L3", style="city",
@@ -108,7 +119,31 @@ TIERS: dict[str, Tier] = {
         ),
         gsd_m=0.3, altitude_m=(610e3, 625e3), ref_off_nadir_deg=(12.0, 24.0), max_off_nadir_deg=34.0,
         convergence_deg=(37.0, 43.0), same_pass=False, max_building_m=80.0,
-        datum_systematic_m=0.8, datum_random_m=0.3,
+        datum_systematic_m=0.0, datum_random_m=0.3,
+    ),
+    "L4": Tier(
+        name="L4", style="periurban",
+        regions=(
+            Region("grenoble-fr", 5.72, 45.19, 0.05, (300.0, 900.0), relief_scale=6.0),
+            Region("mendoza-ar", -68.85, -32.89, 0.06, (800.0, 1400.0), relief_scale=4.0),
+            Region("kathmandu-np", 85.32, 27.71, 0.05, (1300.0, 1900.0), relief_scale=5.0),
+            Region("granada-es", -3.60, 37.18, 0.05, (700.0, 1200.0), relief_scale=3.5),
+        ),
+        gsd_m=2.5, altitude_m=(500e3, 700e3), ref_off_nadir_deg=(0.0, 3.0), max_off_nadir_deg=27.0,
+        convergence_deg=(21.0, 25.0), same_pass=True, max_building_m=18.0,
+        datum_systematic_m=0.0, datum_random_m=0.3,
+    ),
+    "L5": Tier(
+        name="L5", style="arid",
+        regions=(
+            Region("flagstaff-us", -111.65, 35.20, 0.08, (2000.0, 2300.0), relief_scale=2.0),
+            Region("erzurum-tr", 41.27, 39.90, 0.06, (1800.0, 2100.0), relief_scale=1.5),
+            Region("la-paz-bo", -68.12, -16.50, 0.04, (3500.0, 3900.0), relief_scale=2.5),
+            Region("kerman-ir", 57.08, 30.28, 0.08, (1700.0, 1900.0), relief_scale=1.2),
+        ),
+        gsd_m=1.0, altitude_m=(600e3, 700e3), ref_off_nadir_deg=(0.0, 15.0), max_off_nadir_deg=36.0,
+        convergence_deg=(10.0, 45.0), same_pass=False, max_building_m=12.0,
+        datum_systematic_m=0.0, datum_random_m=0.3,
     ),
 }
 

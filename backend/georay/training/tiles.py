@@ -14,6 +14,14 @@ gives every window the bracket of the whole scene.
 
 δ-shift augmentation (seed Sec. III-D): with probability p every RPC height offset, the
 bracket and the truth move together by δ ~ U(−δ_max, δ_max).
+
+Cascade (:mod:`georay.model.cascade`), with a cascade configuration: a sample is a stage of the
+coarse-to-fine search. A coarse sample runs at the pyramid level f that inference would pick for
+its bracket (a crop of ``ref_crop_px``·f full-resolution pixels, reduced f times); with
+probability ``refine_p`` it is a refinement sample instead, at level 1, 2 or 4, whose rays get
+K hypotheses ``fine_spacing_px`` apart (× U(0.5, 1), as when half the previous step is
+smaller) around the RPC-frame truth plus a smooth error of U(``refine_error_px``) px, the error
+a coarser stage leaves. ``views`` (a range [a, b]) draws the number of views per batch.
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ from georay.camera.rpc import RPCModel
 from georay.camera.windows import source_window
 from georay.errors import BadInput
 from georay.io import NODATA
-from georay.model.network import make_batch
+from georay.model.batch import make_batch, per_ray
 from georay.model.rays import Bracket, Window, compute_ray_geometry
 from georay.synth.tiers import HELD_OUT_SEED
 
@@ -131,6 +139,9 @@ class SampleSpec:
     delta_m: float = 0.0
     tile: str = ""
     datum_offset_m: float = 0.0  # RPC frame − truth frame (m), from scene.json
+    level: int = 1  # pyramid level of the crops and cameras (reference pixels per crop pixel)
+    ray_centre_m: np.ndarray | None = None  # a refinement sample: [Ho, Wo] m, relative to the bracket centre
+    ray_step_m: float | None = None
 
 
 @dataclass
@@ -145,6 +156,10 @@ class SamplerConfig:
     bracket_margin_m: tuple[float, float] = (4.0, 12.0)
     bracket_jitter: float = 0.15
     tile_bracket_p: float = 0.0
+    views: tuple[int, int] | None = None
+    refine_p: float = 0.0
+    refine_levels: tuple[int, ...] = (1, 1, 1, 2, 2, 4)
+    refine_error_px: tuple[float, float] = (0.3, 4.0)
 
 
 def crop(image: np.ndarray, w: Window) -> np.ndarray:
@@ -164,54 +179,134 @@ def block_mean(a: np.ndarray, s: int) -> np.ndarray:
 
 
 class TileSampler:
-    """Random training samples: crops, bracket, δ-shift, ray geometry, target on the output grid."""
+    """Random training samples: crops, bracket, δ-shift, ray geometry, target on the output grid.
 
-    def __init__(self, tiles: list[Tile], cfg: SamplerConfig, num_hypotheses: int, stride: int, seed: int = 0):
+    Args:
+        cascade: the model's :class:`georay.model.config.CascadeConfig`; when enabled, samples
+            are stages of the coarse-to-fine search (module docstring).
+    """
+
+    def __init__(self, tiles: list[Tile], cfg: SamplerConfig, num_hypotheses: int, stride: int, seed: int = 0,
+                 cascade=None):
         if not tiles:
             raise BadInput("no tiles to sample from")
+        lo, hi = cfg.views if cfg.views else (cfg.num_views, cfg.num_views)
+        if not 2 <= lo <= hi:
+            raise BadInput(f"sampler views {cfg.views}: need 2 <= a <= b")
+        if max(len(t.images) for t in tiles) < hi:
+            raise BadInput(f"no tile has {hi} views (the configuration's sampler views)")
         for t in tiles:
-            if len(t.images) < cfg.num_views:
+            if not cfg.views and len(t.images) < cfg.num_views:
                 raise BadInput(f"{t.path}: {len(t.images)} views, the configuration wants {cfg.num_views}")
         self.tiles, self.cfg, self.k, self.stride = tiles, cfg, num_hypotheses, stride
+        self.cascade = cascade if cascade is not None and cascade.enabled else None
+        self.views_range = (lo, hi)
         self.rng = np.random.default_rng(seed)
 
-    def spec(self) -> SampleSpec:
+    def draw_views(self) -> int:
+        """Views of the next batch (all its samples have as many)."""
+        lo, hi = self.views_range
+        return int(self.rng.integers(lo, hi + 1))
+
+    def _crop(self, size: int, num_views: int):
+        """A tile with ``num_views`` views and a ``size``-px crop of it with enough truth."""
         cfg, rng = self.cfg, self.rng
-        s = cfg.ref_crop_px
+        tiles = [t for t in self.tiles if len(t.images) >= num_views]
         for _ in range(50):
-            tile = self.tiles[rng.integers(len(self.tiles))]
+            tile = tiles[rng.integers(len(tiles))]
             hh, ww = tile.truth_view0.shape
-            if hh < s or ww < s:
-                raise BadInput(f"{tile.path}: {ww}×{hh} px is smaller than the {s} px training crop")
-            col0, row0 = int(rng.integers(0, ww - s + 1)), int(rng.integers(0, hh - s + 1))
-            truth_full = tile.truth_view0[row0:row0 + s, col0:col0 + s]
+            if hh < size or ww < size:
+                raise BadInput(f"{tile.path}: {ww}×{hh} px is smaller than the {size} px training crop")
+            col0, row0 = int(rng.integers(0, ww - size + 1)), int(rng.integers(0, hh - size + 1))
+            truth_full = tile.truth_view0[row0:row0 + size, col0:col0 + size]
             if np.isfinite(truth_full).mean() >= cfg.min_valid_fraction:
-                break
-        else:
-            raise BadInput("could not find a training crop with enough valid truth")
+                return tile, col0, row0, truth_full
+        raise BadInput("could not find a training crop with enough valid truth")
+
+    def _bracket(self, tile: Tile, truth_full: np.ndarray) -> Bracket:
+        cfg, rng = self.cfg, self.rng
         whole = rng.random() < cfg.tile_bracket_p
         lo, hi = np.nanpercentile((tile.truth_view0 if whole else truth_full).astype(np.float64), [2, 98])
         lo, hi = lo + tile.datum_offset_m, hi + tile.datum_offset_m
         half = 0.5 * (hi - lo) * rng.uniform(*cfg.bracket_widen) + rng.uniform(*cfg.bracket_margin_m)
         centre = 0.5 * (lo + hi) + rng.uniform(-cfg.bracket_jitter, cfg.bracket_jitter) * half
-        bracket = Bracket(centre - half, centre + half)
-        src_ids = sorted(rng.choice(np.arange(1, len(tile.images)), cfg.num_views - 1, replace=False).tolist())
-        ref_win = Window(col0, row0, s, s)
-        truth = block_mean(truth_full.astype(np.float64), self.stride)
+        return Bracket(centre - half, centre + half)
+
+    def spec(self, num_views: int | None = None) -> SampleSpec:
+        cfg, rng, s = self.cfg, self.rng, self.cfg.ref_crop_px
+        n = num_views or self.views_range[0]
+        refine = self.cascade is not None and rng.random() < cfg.refine_p
+        level = int(rng.choice(cfg.refine_levels)) if refine else 1
+        for attempt in range(3):  # a coarse sample: the level inference would choose for its bracket
+            tile, col0, row0, truth_full = self._crop(s * level, n)
+            src_ids = sorted(rng.choice(np.arange(1, len(tile.images)), n - 1, replace=False).tolist())
+            bracket = self._bracket(tile, truth_full)
+            if self.cascade is None or refine or attempt == 2:
+                break
+            f = self._coarse_level(tile, src_ids, (col0, row0, s * level), bracket, len(tile.truth_view0))
+            if f == level:
+                break
+            level = f
+        ref_win = Window(col0, row0, s * level, s * level)
+        truth = block_mean(truth_full.astype(np.float64), self.stride * level)
         ref_rpc, src_rpcs = tile.rpcs[0], [tile.rpcs[i] for i in src_ids]
+        size = (cfg.src_crop_px * level, cfg.src_crop_px * level)
+        src_wins = [Window(*source_window(ref_rpc, r, (col0, row0, s * level, s * level),
+                                          (bracket.lo_m, bracket.hi_m), size=size)) for r in src_rpcs]
+        centre, step = (self._refinement(tile, ref_rpc, src_rpcs, ref_win, bracket, truth, level) if refine
+                        else (None, None))
+        ref_img, ref_rpc, ref_win = self._level(tile.images[0], ref_rpc, ref_win, level)
+        src = [self._level(tile.images[i], r, w, level) for i, r, w in zip(src_ids, src_rpcs, src_wins)]
+        src_imgs, src_rpcs, src_wins = [x[0] for x in src], [x[1] for x in src], [x[2] for x in src]
         delta = float(rng.uniform(-cfg.shift_max_m, cfg.shift_max_m)) if rng.random() < cfg.shift_p else 0.0
         if delta:
             ref_rpc, src_rpcs = ref_rpc.shifted_height(delta), [r.shifted_height(delta) for r in src_rpcs]
             bracket, truth = bracket.shifted(delta), truth + delta
-        size = (cfg.src_crop_px, cfg.src_crop_px)
-        src_wins = [Window(*source_window(ref_rpc, r, (col0, row0, s, s), (bracket.lo_m, bracket.hi_m), size=size))
-                    for r in src_rpcs]
-        return SampleSpec(ref_rpc, src_rpcs, ref_win, src_wins, bracket, crop(tile.images[0], ref_win),
-                          [crop(tile.images[i], w) for i, w in zip(src_ids, src_wins)], truth, delta, str(tile.path),
-                          tile.datum_offset_m)
+        return SampleSpec(ref_rpc, src_rpcs, ref_win, src_wins, bracket, ref_img, src_imgs, truth, delta,
+                          str(tile.path), tile.datum_offset_m, level, centre, step)
 
-    def sample(self) -> dict[str, torch.Tensor]:
-        return build_sample(self.spec(), self.k, self.stride)
+    def _coarse_level(self, tile, src_ids, crop, bracket, tile_px) -> int:
+        from georay.model.cascade import coarse_level, max_disparity_rate
+
+        col0, row0, size = crop
+        rho = max_disparity_rate(tile.rpcs[0], [tile.rpcs[i] for i in src_ids], Window(col0, row0, size, size),
+                                 bracket.centre_m)
+        f = coarse_level(rho, bracket.hi_m - bracket.lo_m, self.k, self.cfg.ref_crop_px * 8, self.cascade,
+                         self.stride)
+        while f > 1 and self.cfg.ref_crop_px * f > tile_px:  # the tile is too small for that level
+            f //= 2
+        return f
+
+    def _refinement(self, tile, ref_rpc, src_rpcs, ref_win, bracket, truth, level):
+        """Per-ray centres (RPC-frame truth + a smooth error, relative to the bracket centre) and step."""
+        from scipy.ndimage import gaussian_filter
+
+        from georay.model.cascade import max_disparity_rate
+
+        cfg, rng = self.cfg, self.rng
+        rho = max_disparity_rate(ref_rpc, src_rpcs, ref_win, bracket.centre_m)
+        px_m = level / rho  # metres per pixel of track at this level
+        rel = truth + tile.datum_offset_m - bracket.centre_m
+        rel = np.where(np.isfinite(rel), rel, np.nanmedian(rel))
+        noise = gaussian_filter(rng.standard_normal(rel.shape), rng.uniform(0.5, 4.0))
+        noise /= max(float(noise.std()), 1e-9)
+        centre = rel + rng.uniform(*cfg.refine_error_px) * px_m * noise
+        step = self.cascade.fine_spacing_px * px_m * rng.uniform(0.5, 1.0)
+        return centre, float(step)
+
+    @staticmethod
+    def _level(image, rpc, window: Window, level: int):
+        """A crop, its camera and window at a pyramid level (crop coordinates from level 2 on)."""
+        img = crop(image, window)
+        if level == 1:
+            return img, rpc, window
+        from georay.model.cascade import level_view, reduce
+
+        rpc_l, win_l = level_view(rpc, window, level)
+        return reduce(img, level), rpc_l, win_l
+
+    def sample(self, num_views: int | None = None) -> dict[str, torch.Tensor]:
+        return build_sample(self.spec(num_views), self.k, self.stride)
 
 
 def build_sample(spec: SampleSpec, num_hypotheses: int, stride: int, delta_m: float = 0.0) -> dict[str, torch.Tensor]:
@@ -227,8 +322,9 @@ def build_sample(spec: SampleSpec, num_hypotheses: int, stride: int, delta_m: fl
     if delta_m:
         ref_rpc, src_rpcs = ref_rpc.shifted_height(delta_m), [r.shifted_height(delta_m) for r in src_rpcs]
         bracket, truth = bracket.shifted(delta_m), truth + delta_m
-    geo = compute_ray_geometry(ref_rpc, src_rpcs, spec.ref_window, spec.src_windows, bracket, num_hypotheses, stride)
-    batch = make_batch(spec.ref_image, spec.src_images, geo)
+    geo = compute_ray_geometry(ref_rpc, src_rpcs, spec.ref_window, spec.src_windows, bracket, num_hypotheses, stride,
+                               ray_centre_m=spec.ray_centre_m, ray_step_m=spec.ray_step_m)
+    batch = per_ray(make_batch(spec.ref_image, spec.src_images, geo))  # samples of every stage stack
     rel = truth - geo.h_centre_m  # float64 first: then float32 holds metres of relief exactly enough
     batch["target_valid"] = torch.as_tensor(np.isfinite(rel))[None]
     batch["target_rel_m"] = torch.as_tensor(np.where(np.isfinite(rel), rel, 0.0), dtype=torch.float32)[None]

@@ -61,7 +61,8 @@ class TrainConfig:
         sampler: :class:`georay.training.tiles.SamplerConfig` fields (crops, views, δ-shift, bracket).
         loss_weights: λ of the six losses (default: the seed's).
         model: :class:`georay.model.config.ModelConfig` fields.
-        init: optional model file (safetensors, same ``model`` configuration) whose weights start
+        init: optional model file (safetensors, the same weights layout as ``model``; its search
+            — ``cascade`` — and default modes may differ) whose weights start
             the run — fine-tuning with a fresh optimiser and schedule; ignored by ``--resume``.
     """
 
@@ -127,6 +128,7 @@ def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
     """The six losses and their weighted sum (tensor ``total``); see the module docstring."""
     import torch
 
+    from georay.model.batch import ray_offsets
     from georay.model.network import masked_median
 
     t, m = batch["target_rel_m"], batch["target_valid"]
@@ -138,9 +140,9 @@ def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
 
     t_rpc = t + batch["datum_offset_m"][:, None, None] if "datum_offset_m" in batch else t
     losses = {"h": 0.5 * (mean(_huber(out["height_rel_m"] - t)) + mean(_huber(out["h_mv_rel_m"] - t_rpc)))}
-    off, step = batch["offsets_m"], batch["step_m"]
+    off, step = ray_offsets(batch), batch["step_m"]
     k = off.shape[1]
-    u = (t_rpc - off[:, :1, None]) / step[:, None, None]  # fractional hypothesis index of the truth
+    u = (t_rpc - off[:, 0]) / step[:, None, None]  # fractional hypothesis index of the truth
     inside = m & (u >= 0) & (u <= k - 1)
     lo = u.clamp(0, k - 1).floor().long().clamp(max=k - 2)
     frac = (u.clamp(0, k - 1) - lo).clamp(0, 1)
@@ -229,7 +231,7 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio))
     k, stride = model_cfg.num_hypotheses, model_cfg.backbone.stride
-    sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed)
+    sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed, cascade=model_cfg.cascade)
     start = 0
     if cfg.init and not resume:
         _load_same_model(model, cfg.init, model_cfg, f"init model {cfg.init} has another model configuration "
@@ -246,7 +248,8 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     with open(log_path, "a") as log_file:
         for step in range(start, cfg.steps):
             t0 = time.perf_counter()
-            specs = [sampler.spec() for _ in range(cfg.batch_size)]
+            n_views = sampler.draw_views()
+            specs = [sampler.spec(n_views) for _ in range(cfg.batch_size)]
             batch = {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}
             losses, gnorm = _optimiser_step(model, opt, sched, params, batch, cfg, step)
             times.append(time.perf_counter() - t0)
@@ -275,7 +278,7 @@ def _load_same_model(model, path, model_cfg, mismatch: str) -> None:
     from georay.model.checkpoint import load_weights, read_checkpoint
 
     saved_cfg, tensors, _ = read_checkpoint(path)
-    if saved_cfg.to_dict() != model_cfg.to_dict():
+    if saved_cfg.weights_layout() != model_cfg.weights_layout():
         raise BadInput(mismatch)
     load_weights(model, tensors, path)
 

@@ -1,0 +1,139 @@
+"""Coarse-to-fine height search in image units (DESIGN.md §4.1, :class:`~georay.model.config.CascadeConfig`).
+
+One window's search, whatever its bracket, GSD and convergence, costs about the same: K
+hypotheses per ray at every stage.
+
+- **Spacing from the disparity rate.** ρ_max (px/m) is the largest disparity rate of the source
+  views at the window centre (Eq. disprate). K hypotheses over a bracket of B metres lie
+  ρ_max·B/K px apart in the most oblique view.
+- **The coarse stage** runs on the images reduced f times (block means; the RPCs scaled with
+  them), f the smallest power of two at which that spacing is at most ``coarse_spacing_px``
+  (capped so that the reduced window keeps ``min_level_px`` pixels a side).
+- **Refinement stages** at f/2, …, 1 (at least one, at full resolution): each ray gets K
+  hypotheses ``fine_spacing_px`` apart at that level (f_j/ρ_max metres; never coarser than
+  half the previous stage's step), centred on the previous stage's height, upsampled.
+
+Exactness: every hypothesis is the bracket centre plus a relative offset that depends only on
+the images and the shift-invariant geometry, so a shift δ of the vertical origin moves the
+result by exactly δ, as in one pass (seed Sec. III-D).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from georay.camera.rpc import RPCModel, disparity_rate
+from georay.model.config import CascadeConfig
+from georay.model.rays import Bracket, Window
+
+
+def max_disparity_rate(ref_rpc: RPCModel, src_rpcs: list[RPCModel], ref_window: Window, h_m: float) -> float:
+    """ρ_max: the largest disparity rate (px/m) of the source views at the window centre."""
+    c = ref_window.col0 + 0.5 * ref_window.width
+    r = ref_window.row0 + 0.5 * ref_window.height
+    rates = [float(disparity_rate(ref_rpc, s, c, r, h_m)[0]) for s in src_rpcs]
+    rho = max(rates) if rates else 0.0
+    return rho if math.isfinite(rho) and rho > 0 else 1e-6
+
+
+def coarse_level(rho_max: float, bracket_m: float, k: int, window_px: int, cfg: CascadeConfig, stride: int) -> int:
+    """The pyramid level f (a power of two) of the coarse stage.
+
+    Args:
+        rho_max: px/m at full resolution; bracket_m: the bracket's height span (m); k: K.
+        window_px: the window's smaller side (full-resolution px); stride: the model's.
+    """
+    spacing = rho_max * bracket_m / k  # px at full resolution
+    need = max(1.0, spacing / cfg.coarse_spacing_px)
+    f = 2 ** math.ceil(math.log2(need) - 1e-9)
+    cap = max(1, window_px // max(cfg.min_level_px, stride))
+    cap = 2 ** int(math.floor(math.log2(cap)))
+    return int(min(f, cap))
+
+
+def stage_levels(f: int) -> list[int]:
+    """The levels of the stages: f (coarse), then f/2, …, 1, and at least one refinement at 1."""
+    levels = [f]
+    while levels[-1] > 1:
+        levels.append(levels[-1] // 2)
+    if len(levels) == 1:
+        levels.append(1)
+    return levels
+
+
+def refinement_step(level: int, rho_max: float, previous_step_m: float, cfg: CascadeConfig) -> float:
+    """Hypothesis step (m) of a refinement stage at ``level``: ``fine_spacing_px`` at that level,
+    at most half the previous stage's step."""
+    return float(min(cfg.fine_spacing_px * level / rho_max, 0.5 * previous_step_m))
+
+
+def reduce(image: np.ndarray, f: int) -> np.ndarray:
+    """Block mean by f (the image is cropped to a multiple of it), float32."""
+    image = np.asarray(image, dtype=np.float32)
+    if f == 1:
+        return image
+    h, w = (image.shape[0] // f) * f, (image.shape[1] // f) * f
+    return image[:h, :w].reshape(h // f, f, w // f, f).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+
+
+def level_view(rpc: RPCModel, window: Window, f: int) -> tuple[RPCModel, Window]:
+    """The camera and window of a crop at level f: crop coordinates, the image reduced f times."""
+    rpc = rpc.crop(window.col0, window.row0)
+    if f > 1:
+        rpc = rpc.scaled(1.0 / f)
+    return rpc, Window(0, 0, window.width // f, window.height // f)
+
+
+def upsample_to(h_rel: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Relative heights [ho, wo] → ``shape`` by bilinear interpolation between pixel centres
+    (``align_corners=False``), float64. The previous stage's output grid and the next one
+    cover the same window."""
+    import torch
+    import torch.nn.functional as F
+
+    if h_rel.shape == tuple(shape):
+        return h_rel.astype(np.float64)
+    t = torch.as_tensor(h_rel, dtype=torch.float64)[None, None]
+    return F.interpolate(t, size=tuple(shape), mode="bilinear", align_corners=False)[0, 0].numpy()
+
+
+def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: Window, src_windows, sizes,
+                  bracket: Bracket, fusion, datum, device) -> tuple[dict, list[dict]]:
+    """The stages of one window's search; see the module docstring.
+
+    Args:
+        model: :class:`georay.model.network.GeoRayModel` (its ``cfg.cascade``, ``stride`` and
+            ``run_stage``).
+        ref_image, src_images: crops at full resolution (sources already of one size).
+        ref_rpc, src_rpcs: full-image cameras; ref_window, src_windows: their windows.
+        sizes: each source crop's own (height, width) before padding to the common size.
+        bracket: the window's bracket.
+
+    Returns:
+        (the last stage's outputs, as ``run_stage`` gives them; a record of every stage:
+        level, step (m), K, output shape).
+    """
+    cfg, k, stride = model.cfg.cascade, model.num_hypotheses, model.stride
+    rho = max_disparity_rate(ref_rpc, src_rpcs, ref_window, bracket.centre_m)
+    f = coarse_level(rho, bracket.hi_m - bracket.lo_m, k, min(ref_window.width, ref_window.height), cfg, stride)
+    record, out, step, centre = [], None, bracket.step_m(k), None
+    for j, level in enumerate(stage_levels(f)):
+        ref_l, ref_w = level_view(ref_rpc, ref_window, level)
+        srcs = [level_view(r, w, level) for r, w in zip(src_rpcs, src_windows)]
+        src_sizes = [(h // level, w // level) for h, w in sizes]
+        imgs = [reduce(im, level) for im in src_images]
+        if j > 0:
+            step = refinement_step(level, rho, step, cfg)
+            ho, wo = ref_w.height // stride, ref_w.width // stride
+            centre = upsample_to(out["h_mv_rel_m"], (ho, wo))  # the previous stage's RPC-frame height
+        out = model.run_stage(reduce(ref_image, level), imgs, ref_l, [s[0] for s in srcs], ref_w,
+                              [s[1] for s in srcs], src_sizes, bracket, fusion, datum, device,
+                              ray_centre_m=centre, ray_step_m=step if j > 0 else None)
+        record.append({"level": level, "step_m": float(step), "hypotheses": k,
+                       "shape": list(out["height_rel_m"].shape)})
+    # the last stage's rays are full-image pixels
+    out["cols"] = out["cols"] + ref_window.col0
+    out["rows"] = out["rows"] + ref_window.row0
+    return out, record

@@ -1,0 +1,214 @@
+"""The coarse-to-fine height search in image units: levels from the disparity rate, per-ray
+hypotheses, exact equivariance and view-permutation invariance through every stage, the same
+search in the plane-sweep baseline, and training samples of every stage."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from georay.camera.windows import source_window
+from georay.model import GeoRayModel, ModelConfig
+from georay.model.batch import make_batch, per_ray
+from georay.model.cascade import coarse_level, max_disparity_rate, refinement_step, stage_levels
+from georay.model.config import CascadeConfig
+from georay.model.rays import Bracket, Window, compute_ray_geometry
+from georay.training.tiles import crop
+
+from .model_scenes import TINY_MODEL, cameras, render
+
+SIZE = 128
+REF_WIN = (32, 32, 64, 64)
+K = 12
+TINY = TINY_MODEL
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rpcs, centre = cameras(SIZE)
+    images, truths = zip(*(render(r, SIZE, centre, seed=5) for r in rpcs))
+    truth = truths[0][32:96, 32:96]
+    return {"rpcs": rpcs, "images": list(images), "truth": truth}
+
+
+def windows(scene, bracket, order=(1, 2), rpcs=None):
+    rpcs = rpcs or scene["rpcs"]
+    boxes = [source_window(rpcs[0], rpcs[i], REF_WIN, (bracket.lo_m, bracket.hi_m)) for i in order]
+    size = (max(b[2] for b in boxes), max(b[3] for b in boxes))
+    return [Window(*source_window(rpcs[0], rpcs[i], REF_WIN, (bracket.lo_m, bracket.hi_m), size=size))
+            for i in order]
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    cfg = ModelConfig.from_dict({**TINY, "cascade": {"enabled": True}})
+    return GeoRayModel(cfg).eval()
+
+
+def infer(model, scene, bracket, rpcs=None, order=(1, 2)):
+    rpcs = rpcs or scene["rpcs"]
+    wins = windows(scene, bracket, order, rpcs)
+    ref = crop(scene["images"][0], Window.of(REF_WIN))
+    src = [crop(scene["images"][i], w) for i, w in zip(order, wins)]
+    return model.infer(ref, src, rpcs[0], [rpcs[i] for i in order], REF_WIN, wins, bracket)
+
+
+# ------------------------------------------------------------------------------ levels
+def test_the_coarse_level_keeps_hypotheses_within_the_spacing_and_refinements_reach_full_resolution():
+    cfg = CascadeConfig(enabled=True)
+    # L3-like: 2.8 px/m over a 100 m bracket with K = 32 is 8.75 px between hypotheses
+    f = coarse_level(2.8, 100.0, 32, 512, cfg, 2)
+    assert f == 8 and 2.8 * 100.0 / 32 / f <= cfg.coarse_spacing_px
+    assert stage_levels(f) == [8, 4, 2, 1]
+    # a 160-px window keeps 32 px a side at its coarsest level: f = 4, 2.2 px apart
+    assert coarse_level(2.8, 100.0, 32, 160, cfg, 2) == 4
+    # a narrow L1-like bracket needs no reduction, and still gets a refinement at full resolution
+    assert coarse_level(1.15, 30.0, 32, 160, cfg, 2) == 1 and stage_levels(1) == [1, 1]
+    # the window caps the level: a 64-px window keeps 32 px a side
+    assert coarse_level(2.8, 1000.0, 32, 64, cfg, 2) == 2
+    # a refinement's step: 1 px at its level, never coarser than half the previous step
+    assert refinement_step(2, 2.0, 10.0, cfg) == pytest.approx(1.0)
+    assert refinement_step(1, 2.0, 0.4, cfg) == pytest.approx(0.2)
+
+
+def test_per_ray_hypotheses_trace_each_rays_own_heights(scene):
+    rpcs = scene["rpcs"]
+    bracket = Bracket(2250.0, 2350.0)
+    wins = windows(scene, bracket)
+    rng = np.random.default_rng(0)
+    centre = rng.uniform(-20, 20, (32, 32))
+    geo = compute_ray_geometry(rpcs[0], rpcs[1:], REF_WIN, wins, bracket, K, 2, ray_centre_m=centre, ray_step_m=0.7)
+    assert geo.offsets_m.shape == (K, 32, 32) and geo.centre_m.shape == (32, 32)
+    assert np.allclose(geo.offsets_m.mean(axis=0), centre)
+    assert np.allclose(np.diff(geo.offsets_m, axis=0), 0.7)
+    # one ray, one hypothesis, by hand: localise at its own height, project into source 1
+    i, j, k = 5, 17, 9
+    h = bracket.centre_m + geo.offsets_m[k, i, j]
+    lon, lat = rpcs[0].localize(geo.ref_cols[i, j], geo.ref_rows[i, j], h)
+    qc, qr = rpcs[1].project(lon, lat, h)
+    w = wins[0]
+    expect = [2 * (qc - w.col0) / w.width - 1, 2 * (qr - w.row0) / w.height - 1]
+    assert np.allclose(geo.grid[0, k, i, j], expect, atol=1e-9)
+
+
+def test_the_per_ray_form_of_a_batch_gives_the_same_outputs(model, scene):
+    bracket = Bracket(2250.0, 2350.0)
+    wins = windows(scene, bracket)
+    rpcs = scene["rpcs"]
+    geo = compute_ray_geometry(rpcs[0], rpcs[1:], REF_WIN, wins, bracket, K, 2)
+    ref = crop(scene["images"][0], Window.of(REF_WIN))
+    src = [crop(scene["images"][i], w) for i, w in zip((1, 2), wins)]
+    batch = make_batch(ref, src, geo)
+    a, b = model(batch), model(per_ray(batch))
+    for key in ("height_m", "sigma_m", "h_mv_rel_m", "z_inv", "geometry_token"):
+        assert torch.equal(a[key], b[key]), key
+
+
+# ------------------------------------------------------------------------------ inference
+def test_cascade_output_moves_exactly_with_the_vertical_origin(model, scene):
+    bracket = Bracket(2100.0, 2500.0)  # 400 m: the coarse stage runs on reduced images
+    a = infer(model, scene, bracket)
+    assert a["stages"][0]["level"] > 1 and a["stages"][-1]["level"] == 1
+    assert all(s["hypotheses"] == K for s in a["stages"])
+    assert a["height_m"].shape == (32, 32)
+    delta = 7.3
+    b = infer(model, scene, bracket.shifted(delta), rpcs=[r.shifted_height(delta) for r in scene["rpcs"]])
+    assert np.abs(b["height_m"] - a["height_m"] - delta).max() < 1e-9
+    assert np.array_equal(a["sigma_m"], b["sigma_m"])
+    assert [s["step_m"] for s in a["stages"]] == pytest.approx([s["step_m"] for s in b["stages"]])
+
+
+def test_cascade_output_does_not_depend_on_the_order_of_the_source_views(model, scene):
+    bracket = Bracket(2100.0, 2500.0)
+    a = infer(model, scene, bracket, order=(1, 2))
+    b = infer(model, scene, bracket, order=(2, 1))
+    assert np.abs(a["height_m"] - b["height_m"]).max() < 1e-3
+
+
+def test_an_old_model_keeps_its_one_pass(scene):
+    torch.manual_seed(0)
+    old = GeoRayModel(ModelConfig.from_dict(TINY)).eval()
+    out = infer(old, scene, Bracket(2250.0, 2350.0))
+    assert "stages" not in out and not old.cfg.cascade.enabled
+
+
+def test_weights_load_across_search_settings(tmp_path, model):
+    from georay.model import save_model
+    from georay.training.train import _load_same_model
+
+    path = save_model(model, tmp_path / "m.safetensors")
+    one_pass = GeoRayModel(ModelConfig.from_dict(TINY))
+    _load_same_model(one_pass, path, one_pass.cfg, "layout differs")
+    assert torch.equal(one_pass.state_dict()["aggregator.mix.weight"], model.state_dict()["aggregator.mix.weight"])
+
+
+# ------------------------------------------------------------------------------ plane sweep
+def test_track_table_matches_the_exact_rays(scene):
+    from georay.reconstruct.sweep_cascade import track_at, track_table
+
+    a, b = scene["rpcs"][0], scene["rpcs"][1]
+    table = track_table(a, b, 1900.0, 2700.0, (40, 50))
+    h = np.random.default_rng(1).uniform(1900.0, 2700.0, (40, 50))
+    qc, qr = track_at(table, h)
+    cols, rows = np.meshgrid(np.arange(50) + 0.5, np.arange(40) + 0.5)
+    lon, lat = a.localize(cols, rows, h)
+    ec, er = b.project(lon, lat, h)
+    assert max(np.abs(qc - ec).max(), np.abs(qr - er).max()) < 1e-3
+
+
+def test_cascade_plane_sweep_finds_the_surface_in_a_wide_bracket(scene):
+    from georay.reconstruct.estimators import SweepEstimator
+
+    truth = scene["truth"]
+    bracket = Bracket(float(truth.min()) - 200.0, float(truth.max()) + 200.0)
+    wins = windows(scene, bracket)
+    ref = crop(scene["images"][0], Window.of(REF_WIN)).astype(np.float32)
+    src = [crop(scene["images"][i], w).astype(np.float32) for i, w in zip((1, 2), wins)]
+    rpcs = scene["rpcs"]
+    height, sigma = SweepEstimator(32)(ref, src, rpcs[0], rpcs[1:], REF_WIN, wins, (bracket.lo_m, bracket.hi_m))
+    err = np.abs(height - truth)[8:-8, 8:-8]
+    assert np.isfinite(err).mean() > 0.8
+    assert np.nanmedian(err) < 1.0
+    # shifted vertical origin: the same heights, moved
+    d = 5.0
+    h2, _ = SweepEstimator(32)(ref, src, rpcs[0].shifted_height(d), [r.shifted_height(d) for r in rpcs[1:]], REF_WIN,
+                               wins, (bracket.lo_m + d, bracket.hi_m + d))
+    both = np.isfinite(height) & np.isfinite(h2)
+    assert np.abs(h2 - height - d)[both].max() < 1e-6
+
+
+def test_max_disparity_rate_is_the_most_oblique_view(scene):
+    rpcs = scene["rpcs"]
+    win = Window.of(REF_WIN)
+    rates = [max_disparity_rate(rpcs[0], [r], win, 2300.0) for r in rpcs[1:]]
+    assert max_disparity_rate(rpcs[0], rpcs[1:], win, 2300.0) == max(rates)
+
+
+# ------------------------------------------------------------------------------ training samples
+def test_training_samples_of_every_stage_stack_into_one_batch(tmp_path):
+    from georay.model.network import collate
+    from georay.training.tiles import SamplerConfig, TileSampler, build_sample, load_tile
+
+    from .model_scenes import make_tile
+
+    tile = load_tile(make_tile(tmp_path / "t", seed=4, size=160))
+    cascade = CascadeConfig(enabled=True)
+    sampler = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48, refine_p=0.5, views=(2, 3),
+                                                refine_levels=(1, 2)), K, 2, seed=3, cascade=cascade)
+    specs = [sampler.spec(3) for _ in range(12)]
+    assert {s.ray_centre_m is not None for s in specs} == {True, False}
+    assert {s.level for s in specs} >= {1, 2}
+    batch = collate([build_sample(s, K, 2) for s in specs])
+    assert batch["offsets_m"].shape == (12, K, 16, 16) and batch["centre_m"].shape == (12, 16, 16)
+    for s in specs:
+        assert s.ref_image.shape == (32, 32) and len(s.src_rpcs) == 2
+        if s.ray_centre_m is not None:  # centred near the truth (RPC frame), within the K hypotheses
+            err = np.abs(s.ray_centre_m + s.bracket.centre_m - s.truth - s.datum_offset_m)
+            assert np.nanmedian(err) < 0.5 * K * s.ray_step_m
+    assert sampler.draw_views() in (2, 3)
+    with pytest.raises(Exception, match="views"):
+        TileSampler([tile], dataclasses.replace(SamplerConfig(), views=(2, 5)), K, 2)
