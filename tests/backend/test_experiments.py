@@ -1,0 +1,146 @@
+"""``georay experiments``: the mechanism measurements on one tiny held-out tile, and their statistics.
+
+One 128 px L1 tile (seed 9000) and the tiny test network (``TINY_MODEL``, random weights): the
+mechanisms that hold for any weights must hold exactly (gauge tracking, invariance, permutation
+of the views); the rest must have the right shape. About 10 reconstructions of the tile, run
+once for the module (``georay experiments`` itself), then read back from its JSON.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from georay.cli import main
+from georay.evaluation.experiments_stats import binned_correlation, spearman
+
+from .model_scenes import TINY_MODEL
+
+
+def _last_event(capsys):
+    return [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()][-1]
+
+
+@pytest.fixture(scope="module")
+def experiments(tmp_path_factory):
+    """(output folder, experiments.json, the command's result) of one tiny run."""
+    import torch
+
+    from georay.model import GeoRayModel, ModelConfig, save_model
+
+    root = tmp_path_factory.mktemp("experiments")
+    torch.manual_seed(0)
+    model = save_model(GeoRayModel(ModelConfig.from_dict(TINY_MODEL)), root / "tiny.safetensors")
+    out = root / "out"
+    argv = ["experiments", "--tier", "L1", "--seeds", "9000", "--size", "128", "--out", str(out), "--model", str(model),
+            "--deltas", "3", "--permutations", "200", "--device", "cpu", "--progress", "quiet"]
+    assert main(argv) == 0
+    return out, json.loads((out / "experiments.json").read_text())
+
+
+def test_spearman_and_the_permutation_null_on_hand_made_cases():
+    rng = np.random.default_rng(3)
+    label = rng.uniform(0.1, 5.0, 3000)
+    groups = np.repeat([0, 1, 2], 1000)
+    monotone = binned_correlation(label, 2.0 * label + rng.normal(0, 0.05, label.size), groups, n_perm=1000, seed=1)
+    assert monotone["rho"] == pytest.approx(1.0) and monotone["p_value"] <= 2 / 1001
+    assert len(monotone["bin_mean"]) == 10 and sum(monotone["bin_count"]) == label.size
+    assert np.all(np.diff(monotone["bin_centre"]) > 0)
+    unrelated = binned_correlation(label, rng.normal(0, 1, label.size), groups, n_perm=1000, seed=1)
+    assert unrelated["p_value"] > 0.05 and abs(unrelated["rho"]) < 1
+    assert spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert spearman([1, 2, 3], [5, 5, 5]) is None
+
+
+def test_the_tilt_is_the_linear_image_bias_it_stands_for(experiments):
+    """The out-of-family perturbation is written as an exact RPC00B model: the same as the row drift bias."""
+    from georay.camera.rpc import ImageBias
+    from georay.camera.rpc_readers import load_rpc
+    from georay.evaluation.experiments_gauge import with_row_drift
+
+    out, _ = experiments
+    rpc = load_rpc(out / "tiles" / "L1_9000" / "view_1.tif")
+    lon, lat = rpc.localize(np.array([3.5, 64.0, 120.0]), np.array([7.5, 64.0, 100.0]), np.full(3, rpc.h_off))
+    h = np.full(3, rpc.h_off)
+    drift = ImageBias(A=((0.0, 0.0), (0.0, 0.04)), centre=(64.0, 64.0))
+    got = np.array(with_row_drift(rpc, 0.04, 64.0).project(lon, lat, h))
+    want = np.array(rpc.with_bias(drift).project(lon, lat, h))
+    assert np.max(np.abs(got - want)) < 1e-9
+
+
+def test_the_command_writes_both_files_with_every_experiment(experiments):
+    out, result = experiments
+    assert result["seeds"] == [9000] and result["tier"] == "L1" and result["model"] == "tiny.safetensors"
+    assert result["date"] and result["deltas_m"] == [-10.0, 10.0] and result["permutations"] == 200
+    assert set(result["pooled"]) >= {"tracking", "proposition_1", "gain_law", "calibration", "counterfactuals"}
+    tile = result["tiles"][0]
+    assert set(tile) >= {"score", "tracking", "network_identities", "proposition_1", "gain", "calibration",
+                         "counterfactuals"}
+    assert all(set(c) >= {"holds", "value", "criterion"} for c in result["checks"].values())
+    page = (out / "experiments.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and "In short" in page and page.count("data:image/png;base64,") >= 6
+    assert page.index("In short") < page.index("1. Gauge tracking")
+
+
+def test_gauge_tracking_is_exact_for_any_weights(experiments):
+    _, result = experiments
+    tile, pooled = result["tiles"][0], result["pooled"]["tracking"]
+    for t in (tile["tracking"], pooled):
+        assert t["slope"] == pytest.approx(1.0, abs=1e-6) and abs(t["intercept"]) < 1e-6
+    assert tile["tracking"]["c_trk_m"] <= tile["tracking"]["float32_spacing_m"]  # the DSM files are float32
+    assert [r["delta_m"] for r in tile["tracking"]["per_delta"]] == [-10.0, 10.0]
+    net = tile["network_identities"]
+    assert net["c_trk_m"] < 1e-6 and net["c_inv"] < 1e-6 and net["h_mono_max_change_m"] < 1e-6
+    for key in ("tracking_slope", "tracking_c_trk_dsm", "tracking_c_trk_network", "c_inv", "mono_relief_unchanged"):
+        assert result["checks"][key]["holds"] is True, key
+
+
+def test_proposition_one_measures_both_perturbations(experiments):
+    _, result = experiments
+    p = result["tiles"][0]["proposition_1"]
+    assert len(p["constant_shifts_px"]) == 3 and p["largest_shift_px"] > 0
+    assert p["tilt_largest_shift_px"] == pytest.approx(p["largest_shift_px"])
+    assert abs(p["constant"]["constant_m"] - p["delta_m"]) < 0.5  # the constant mode moves the DSM as a height change
+    for key in ("constant", "tilt"):
+        assert p[key]["residual_rms_m"] >= 0 and p[key]["cells"] > 0
+    assert p["ratio_tilt_to_constant"] > 0 and p["camera_level"]["constant_bump_ratio"] > 1e3
+
+
+def test_gain_law_and_calibration_have_their_shapes(experiments):
+    _, result = experiments
+    law = result["pooled"]["gain_law"]
+    assert law["cells"] > 1000
+    for frame in ("abs", "relief"):
+        for series in ("sigma_mono", "sigma_mv", "sigma_ratio"):
+            r = law[frame][series]
+            assert len(r["bin_mean"]) == len(r["bin_centre"]) == 10 and sum(r["bin_count"]) == law["cells"]
+            assert -1 <= r["rho"] <= 1 and 0 < r["p_value"] <= 1 and r["n_perm"] == 200
+    assert 0 <= law["diagnostics"]["fusion_weight_mean"] <= 1
+    cal = result["pooled"]["calibration"]
+    for frame in ("abs", "relief"):
+        assert len(cal[frame]["reliability_pct"]) >= 10
+        assert len(cal[frame]["sparsification_mae_m"]) == len(cal[frame]["oracle_mae_m"]) == len(cal["fractions"])
+        assert cal[frame]["nll"] is not None and cal[frame]["ause_m"] >= -1e-9
+    assert cal["sigma_mean_m"] > 0
+
+
+def test_counterfactuals_on_the_views(experiments):
+    _, result = experiments
+    variants = result["tiles"][0]["counterfactuals"]["variants"]
+    assert set(variants) == {"drop_view", "swap_rpcs", "permute_views"}
+    assert variants["permute_views"]["change"]["max_abs_m"] <= 1e-3
+    assert variants["permute_views"]["change"]["cells_only_normal"] == 0
+    swap = variants["swap_rpcs"]
+    assert "error" in swap["score"] or swap["change"]["mean_abs_m"] > 1.0  # the wrong cameras: refused or far off
+    assert variants["drop_view"]["score"]["abs_mae_m"] > 0
+    assert result["checks"]["permutation_invariance"]["holds"] is True
+
+
+@pytest.mark.parametrize("seeds", ["8990", "8995-9001"])
+def test_seeds_below_the_held_out_line_are_refused(tmp_path, capsys, seeds):
+    out = tmp_path / "out"
+    assert main(["experiments", "--seeds", seeds, "--size", "128", "--out", str(out), "--progress", "json"]) == 2
+    last = _last_event(capsys)
+    assert last["event"] == "error" and last["kind"] == "BadInput" and "held-out seeds only" in last["message"]
+    assert not out.exists()
