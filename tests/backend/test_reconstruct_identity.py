@@ -10,10 +10,13 @@ change. History:
   the image borders, is often a stray match that widened the bracket): the bracket and so the
   output grid and heights changed (279 → 280 rows); the network's batch refactoring
   (``model/batch.py``) and per-ray hypotheses were checked bit-identical before that change.
+  From then on the sums are those of one torch thread, which the test sets: float sums in the
+  network's convolutions depend on the thread count, and other tests (training) change it.
 """
 
 import hashlib
 
+import pytest
 import rasterio
 
 from georay.progress import Reporter
@@ -21,13 +24,23 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "a894be6903fc625202f00af93ef4a3a0834ecffd80029701dbbd7916f9fc9bb0",
-    "sigma": "b7f2b8e96f49661b633ac84f64e56cacaac79a7d3172eb5e785dc40a2fc860aa",
+    "dsm": "ff827f041c48a0571e4c007fee984bedd37f1849018ff681fc1af808b931070b",
+    "sigma": "b2bda41f5891b9142adf4e4a017359ae6d3316864dcc266fbb697e2d827e1974",
 }
 SHAPE = (280, 303)
 
 
-def test_embedded_network_output_is_bit_identical(tmp_path):
+@pytest.fixture()
+def one_torch_thread():
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_embedded_network_output_is_bit_identical(tmp_path, one_torch_thread):
     scene = tmp_path / "scene"
     # the tile as SatGauge-synth drew it before its datum conventions became zero-mean (L1's
     # fixed +1.2 m): the same RPCs, so the same output
