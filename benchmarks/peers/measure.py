@@ -37,10 +37,10 @@ def _children_map():
 
 
 def _tree_rss_kb(root: int) -> float:
-    kids, todo, total = _children_map(), [root], 0.0
-    while todo:
-        pid = todo.pop()
-        todo.extend(kids.get(pid, []))
+    kids, pending, total = _children_map(), [root], 0.0
+    while pending:
+        pid = pending.pop()
+        pending.extend(kids.get(pid, []))
         try:
             with open(f"/proc/{pid}/statm") as f:
                 total += int(f.read().split()[1]) * PAGE_KB
