@@ -33,6 +33,7 @@ def test_parsing_the_commands_imports_nothing_heavy():
     (["evaluate", "--tiers", "L9", "--seeds", "9000"], "not a tier"),
     (["calibrate", "--seeds", "8995-9001"], "never used to fit or choose"),
     (["calibrate", "--tier", "L9"], "not a tier"),
+    (["calibrate", "--tier", "L1", "L9"], "not a tier"),  # every tier of a pooled fit is checked
 ])
 def test_seeds_and_tiers_are_checked_before_any_work(tmp_path, capsys, argv, says):
     out = tmp_path / "out"

@@ -194,6 +194,35 @@ def test_resume_continues_exactly(tiles, tmp_path):
               resume=True)
 
 
+def test_a_non_finite_gradient_changes_no_weight_and_many_in_a_row_stop_the_run(tiles, tmp_path, monkeypatch):
+    first = train(config(tiles, tmp_path / "a", steps=2))
+    real_backward = torch.Tensor.backward
+
+    def poisoned(self, *args, **kwargs):  # a NaN gradient, as one bad batch gives
+        real_backward(self, *args, **kwargs)
+        next(p for p in self_params if p.grad is not None).grad.fill_(float("nan"))
+
+    self_params = []
+    monkeypatch.setattr(torch.Tensor, "backward", poisoned)
+    from georay.model import GeoRayModel  # train() builds its model from this class: remember its parameters
+
+    real_init = GeoRayModel.__init__
+
+    def remember(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        self_params[:] = list(self.parameters())
+
+    monkeypatch.setattr(GeoRayModel, "__init__", remember)
+    skipped = train(config(tiles, tmp_path / "s", steps=3, init=first["model"]))
+    a, _ = load_model(first["model"])
+    s, _ = load_model(skipped["model"])
+    for (name, pa), ps in zip(a.state_dict().items(), s.state_dict().values()):
+        assert torch.equal(pa, ps), name  # every batch was skipped: the weights it started from
+    assert skipped["last"]["skipped_batches"] == 3
+    with pytest.raises(RuntimeError, match="diverged at step 8: 8 batches in a row"):
+        train(config(tiles, tmp_path / "d", steps=12, init=first["model"]))
+
+
 def test_init_starts_from_a_model_file_with_a_fresh_schedule(tiles, tmp_path):
     first = train(config(tiles, tmp_path / "a", steps=2))
     zero = train(config(tiles, tmp_path / "z", steps=1, lr=0.0, warmup_steps=1, init=first["model"]))

@@ -17,7 +17,8 @@ HELP = "fit a model's sigma calibration on synthetic tiles below the held-out se
 def add_arguments(p) -> None:
     """Declare the command's options."""
     p.add_argument("--model", default=None, help="model file to calibrate (default: the embedded GeoRay model)")
-    p.add_argument("--tier", default="L1", help="tier of the calibration tiles: L1 … L5 (default L1)")
+    p.add_argument("--tier", nargs="+", default=["L1"],
+                   help="tier(s) of the calibration tiles: L1 … L5; several are pooled into one fit (default L1)")
     p.add_argument("--seeds", default="8000-8015",
                    help="inclusive seed range A-B of tiles the model was not trained on, all below the "
                         "held-out seeds (default 8000-8015)")
@@ -37,7 +38,7 @@ def run(args, reporter) -> dict:
     from georay.evaluation.calibration import calibrate, write_calibrated
     from georay.synth.tiers import get_tier
 
-    tier = get_tier(args.tier).name
+    tiers = [get_tier(t).name for t in args.tier]
     model = str(args.model or default_model_path())
     if not Path(model).is_file():
         raise BadInput(f"--model {model}: no such model file")
@@ -48,7 +49,7 @@ def run(args, reporter) -> dict:
     if args.samples < 1:
         raise BadInput(f"--samples {args.samples}: need at least 1 pixel per tile")
     reporter.progress(0.0, "calibration tiles")
-    fit = calibrate(model, tier, args.seeds, args.size, args.out, args.samples, log=reporter.log)
+    fit = calibrate(model, tiers, args.seeds, args.size, args.out, args.samples, log=reporter.log)
     reporter.log(json.dumps(fit, indent=1))
     outputs = {"sigma_calibration": fit}
     if args.write:

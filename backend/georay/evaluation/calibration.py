@@ -72,11 +72,12 @@ def sample_errors(dsm, sigma, truth, rng, samples: int) -> tuple[np.ndarray, np.
     return (h.ravel() - ref.ravel())[idx], sg.ravel()[idx]
 
 
-def calibrate(model, tier: str, seeds: str, size: int, tiles, samples: int = 4000, log=print) -> dict:
+def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, log=print) -> dict:
     """Fit the σ calibration of ``model`` on the tiles of ``seeds`` (below the held-out line).
 
     Args:
-        model: the model file; tier: tier name; seeds: ``A-B`` text; size: tile size in px.
+        model: the model file; tiers: a tier name or several (their tiles are pooled into one fit);
+            seeds: ``A-B`` text (of every tier); size: tile size in px.
         tiles: folder of the tiles and of their reconstructions with the raw σ (cached).
         samples: pixels sampled per tile.
         log: called with one line per tile.
@@ -91,16 +92,18 @@ def calibrate(model, tier: str, seeds: str, size: int, tiles, samples: int = 400
     from georay.evaluation.protocol import raw_sigma_reconstruction
     from georay.synth.tiers import seed_range
 
+    tiers = [tiers] if isinstance(tiers, str) else list(tiers)
     errors, sigmas = [], []
     rng = np.random.default_rng(0)
-    for seed in seed_range(seeds, held_out=False):
-        truth, dsm, sig = raw_sigma_reconstruction(tiles, tier, seed, size, model)
-        e, s = sample_errors(dsm, sig, truth, rng, samples)
-        errors.append(e)
-        sigmas.append(s)
-        log(f"{tier}_{seed}: median |e| {np.median(np.abs(e)):.2f} m, median σ {np.median(s):.2f} m")
+    for tier in tiers:
+        for seed in seed_range(seeds, held_out=False):
+            truth, dsm, sig = raw_sigma_reconstruction(tiles, tier, seed, size, model)
+            e, s = sample_errors(dsm, sig, truth, rng, samples)
+            errors.append(e)
+            sigmas.append(s)
+            log(f"{tier}_{seed}: median |e| {np.median(np.abs(e)):.2f} m, median σ {np.median(s):.2f} m")
     scale, datum_m = fit_scale_and_floor(errors, sigmas)
-    fit = {"scale": scale, "datum_m": datum_m, "tier": tier, "seeds": seeds, "size_px": size, "rule": RULE}
+    fit = {"scale": scale, "datum_m": datum_m, "tier": " ".join(tiers), "seeds": seeds, "size_px": size, "rule": RULE}
     fit["coverage_before"] = coverage(errors, sigmas, 1.0, 0.0)
     fit["coverage_after"] = coverage(errors, sigmas, scale, datum_m)
     return fit

@@ -244,18 +244,25 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     model.train()
     log_path = out_dir / "train_log.jsonl"
     mon_rng = np.random.default_rng(cfg.seed + 1 + start)
-    last, times = {}, []
+    last, times, skipped, in_a_row = {}, [], 0, 0
     with open(log_path, "a") as log_file:
         for step in range(start, cfg.steps):
             t0 = time.perf_counter()
             n_views = sampler.draw_views()
             specs = [sampler.spec(n_views) for _ in range(cfg.batch_size)]
             batch = {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}
-            losses, gnorm = _optimiser_step(model, opt, sched, params, batch, cfg, step)
+            losses, gnorm, applied = _optimiser_step(model, opt, sched, params, batch, cfg, step)
+            skipped, in_a_row = skipped + (not applied), 0 if applied else in_a_row + 1
+            if in_a_row >= MAX_SKIPPED_IN_A_ROW:
+                raise RuntimeError(f"training diverged at step {step + 1}: {in_a_row} batches in a row with a "
+                                   f"non-finite loss or gradient (loss {float(losses['total'])})")
+            if not applied:
+                log(f"step {step + 1}: non-finite loss or gradient, batch skipped ({skipped} so far)", "warning")
             times.append(time.perf_counter() - t0)
             done = step + 1
             if done % cfg.log_every == 0 or done == cfg.steps or done % cfg.monitor_every == 0:
                 rec = _log_record(done, opt.param_groups[0]["lr"], gnorm, times[-cfg.log_every:], losses)
+                rec["skipped_batches"] = skipped
                 if done % cfg.monitor_every == 0 or done == cfg.steps:
                     rec.update(monitor_identities(model, specs[0], k, stride, device, float(mon_rng.uniform(-7, 7))))
                 log_file.write(json.dumps(rec) + "\n")
@@ -300,20 +307,32 @@ def _resume(model, opt, sched, sampler, out_dir: Path, model_cfg, device) -> int
     return int(state["step"])
 
 
+MAX_SKIPPED_IN_A_ROW = 8  # batches in a row with a non-finite loss or gradient before a run counts as diverged
+
+
 def _optimiser_step(model, opt, sched, params, batch: dict, cfg: TrainConfig, step: int):
-    """Forward, losses, backward, clipped AdamW step; returns (losses, gradient norm before clipping)."""
+    """Forward, losses, backward, clipped AdamW step; returns (losses, gradient norm before clipping, applied).
+
+    A batch whose loss or gradient is not finite changes no weight (one bad gradient would make
+    every weight NaN): ``applied`` is then False, and the schedule still moves on.
+    """
     import torch
 
     out = model(batch)
     losses = compute_losses(out, batch, cfg.loss_weights)
-    if not torch.isfinite(losses["total"]):
-        raise RuntimeError(f"training diverged at step {step} (loss {float(losses['total'])})")
     opt.zero_grad(set_to_none=True)
-    losses["total"].backward()
-    gnorm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip))
-    opt.step()
+    applied = bool(torch.isfinite(losses["total"]))
+    gnorm = float("nan")
+    if applied:
+        losses["total"].backward()
+        gnorm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip))
+        applied = math.isfinite(gnorm)
+    if applied:
+        opt.step()
+    else:
+        opt.zero_grad(set_to_none=True)
     sched.step()
-    return losses, gnorm
+    return losses, gnorm, applied
 
 
 def _log_record(done: int, lr: float, gnorm: float, recent_times: list[float], losses: dict) -> dict:
