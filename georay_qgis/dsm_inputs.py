@@ -9,7 +9,7 @@ leave the twins out: :mod:`georay_qgis.pickers`; a value set otherwise can still
   newest = the most recently written file), not to the first raster;
 - a hillshade twin picked as a DSM stands for its DSM (``georay/twin_of``): the same file, so
   picking it is harmless;
-- a σ or error raster given as a DSM is refused, naming the layer and what it is.
+- a σ, next-view or error raster given as a DSM is refused, naming the layer and what it is.
 """
 
 import os
@@ -19,6 +19,7 @@ from qgis.core import QgsProcessingException, QgsRasterLayer
 from .styles import TWIN_PROPERTY, georay_product
 
 WHAT = {"SIGMA": "a GeoRay σ raster (height uncertainty, not heights)",
+        "NEXT_VIEW_GAIN": "a GeoRay 'would another view help?' raster (σ reduction, not heights)",
         "ERROR": "a GeoRay error raster (DSM − reference, not heights)"}
 
 
@@ -75,11 +76,12 @@ def dsm_input(layer, project, role="DSM"):
 
 
 def sigma_input(layer, project):
-    """Score's σ input: refused when it is a GeoRay DSM, error or hillshade (heights are not σ)."""
+    """Score's σ input: refused when it is a GeoRay DSM, error, hillshade or next-view gain (none is σ)."""
     if layer is None:
         return None
     product = georay_product(layer)
-    if product in ("DSM", "HILLSHADE", "ERROR"):
-        what = {"DSM": "a GeoRay DSM", "HILLSHADE": "a DSM's hillshade", "ERROR": "a GeoRay error raster"}[product]
+    what = {"DSM": "a GeoRay DSM", "HILLSHADE": "a DSM's hillshade", "ERROR": "a GeoRay error raster",
+            "NEXT_VIEW_GAIN": "a GeoRay σ-reduction raster (would another view help?)"}.get(product)
+    if what:
         raise QgsProcessingException(f"σ raster: '{layer.name()}' is {what}, not a σ (height uncertainty) raster.")
     return layer

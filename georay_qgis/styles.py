@@ -6,7 +6,7 @@ that :func:`apply_style` replaces:
 - heights (DSM, corrected DSM, truth): one range per comparison, the 2–98 % cut of the first
   height layer loaded over that ground, which later overlapping height layers reuse (stored in
   the layer property ``georay/height_range``), so one colour is one height across them;
-- σ: its own 2–98 % cut;
+- σ: its own 2–98 % cut; the next-view gain (σ reduction with one more view): 0 to its P98;
 - error: ±``GEORAY_ERROR_RANGE_M`` from the error GeoTIFF, else :func:`error_range_m` (the
   backend report's rule, repeated here because the plugin never imports the backend).
 
@@ -40,7 +40,7 @@ from qgis.core import (
 PACKAGED_STYLES = Path(__file__).resolve().parent / "styles"  # inside a plugin zip
 SOURCE_STYLES = Path(__file__).resolve().parent.parent / "resources" / "styles"  # in the source tree
 
-DSM, HILLSHADE, SIGMA, ERROR = "dsm", "dsm_hillshade", "sigma", "error"
+DSM, HILLSHADE, SIGMA, ERROR, NEXT_VIEW = "dsm", "dsm_hillshade", "sigma", "error", "next_view_gain"
 CUT_PERCENT = (2.0, 98.0)
 SAMPLE_PIXELS = 1_000_000
 RANK_PROPERTY = "georay/rank"
@@ -48,16 +48,17 @@ RUN_PROPERTY = "georay/run"  # on a run's layer-tree group
 ROLE_PROPERTY = "georay/role"  # "hillshade" on a DSM's hillshade twin
 TWIN_PROPERTY = "georay/twin_of"  # the hillshade twin's DSM layer id
 RANGE_PROPERTY = "georay/height_range"  # "low,high" metres of a height layer's ramp
-PRODUCT_TAG = "GEORAY_PRODUCT"  # DSM, SIGMA (backend/georay/reconstruct/writer.py)
+PRODUCT_TAG = "GEORAY_PRODUCT"  # DSM, SIGMA, NEXT_VIEW_GAIN (backend/georay/reconstruct/writer.py)
 ERROR_TAG = "GEORAY_ERROR"  # on the error raster of georay score
 ERROR_RANGE_TAG = "GEORAY_ERROR_RANGE_M"
 ERROR_FLOOR_M, ERROR_PERCENTILE = 1.0, 95.0
 NICE_STEPS = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
-LEGEND_TITLES = {DSM: "height (m)", SIGMA: "σ, 1-sigma height uncertainty (m)", ERROR: "DSM − reference (m)"}
+LEGEND_TITLES = {DSM: "height (m)", SIGMA: "σ, 1-sigma height uncertainty (m)", ERROR: "DSM − reference (m)",
+                 NEXT_VIEW: "σ reduction with one more view (m)"}
 
 
 def style_path(style):
-    """The QML file of ``style`` (``dsm``, ``dsm_hillshade``, ``sigma``, ``error``)."""
+    """The QML file of ``style`` (``dsm``, ``dsm_hillshade``, ``sigma``, ``error``, ``next_view_gain``)."""
     for folder in (PACKAGED_STYLES, SOURCE_STYLES):
         path = folder / f"{style}.qml"
         if path.exists():
@@ -74,7 +75,7 @@ def raster_tags(layer):
 
 
 def georay_product(layer):
-    """What GeoRay output ``layer`` is: ``DSM``, ``SIGMA``, ``ERROR``, ``HILLSHADE``, or "" (not one)."""
+    """What GeoRay output ``layer`` is: ``DSM``, ``SIGMA``, ``NEXT_VIEW_GAIN``, ``ERROR``, ``HILLSHADE``, or ""."""
     if not isinstance(layer, QgsRasterLayer):
         return ""
     if layer.customProperty(ROLE_PROPERTY) == "hillshade":
@@ -131,8 +132,8 @@ def value_range(path, style):
     if values.size == 0:
         return 0.0, 1.0
     low, high = (float(v) for v in np.percentile(values, CUT_PERCENT))
-    if style == SIGMA:
-        low = max(low, 0.0)
+    if style in (SIGMA, NEXT_VIEW):
+        low = 0.0 if style == NEXT_VIEW else max(low, 0.0)  # the gain's ramp starts at "no reduction"
     if high <= low:
         high = low + 1.0
     return low, high

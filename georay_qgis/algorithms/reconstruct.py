@@ -1,4 +1,4 @@
-"""Reconstruct (``georay:reconstruct``): RPC views → DSM and σ rasters."""
+"""Reconstruct (``georay:reconstruct``): RPC views → DSM and σ rasters (and, optionally, where another view would help)."""
 
 import json
 import os
@@ -29,7 +29,7 @@ from .. import settings
 from ..footprints import footprint_problem
 from ..pickers import without_hillshade_twins
 from ..rpc_check import rpc_problem
-from ..styles import DSM, SIGMA, ResultGroup, StyledResult, load_on_completion
+from ..styles import DSM, NEXT_VIEW, SIGMA, ResultGroup, StyledResult, load_on_completion
 from .base import GeoRayAlgorithm, layer_path, option_value, refuse_overwrite, require_file
 
 MAX_VIEWS = 6  # the backend refuses more; checked here so the dialog says so before running
@@ -52,6 +52,7 @@ def reconstruct_args(
     model=None,
     vertical_datum=None,
     scheduler=None,
+    out_next_view=None,
 ):
     """The ``georay reconstruct`` argument list.
 
@@ -69,6 +70,7 @@ def reconstruct_args(
         model: a model file; None = the backend's embedded default.
         vertical_datum: ``ellipsoid`` or ``egm96``; None = the backend's (the ellipsoid).
         scheduler: None (in-process), ``local``, ``threads`` or ``tcp://host:port``.
+        out_next_view: GeoTIFF path of the expected σ reduction with one more view; None = not written.
     """
     if len(views) < 2:
         raise ValueError("reconstruct needs at least two views")
@@ -93,7 +95,8 @@ def reconstruct_args(
         args += ["--vertical-datum", vertical_datum]
     if scheduler:
         args += ["--scheduler", scheduler]
-    return args + ["--out-dsm", str(out_dsm), "--out-sigma", str(out_sigma)]
+    args += ["--out-dsm", str(out_dsm), "--out-sigma", str(out_sigma)]
+    return args + (["--out-next-view", str(out_next_view)] if out_next_view else [])
 
 
 def given(parameters, name):
@@ -147,6 +150,7 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
     SCHEDULER = "SCHEDULER"
     OUTPUT_DSM = "OUTPUT_DSM"
     OUTPUT_SIGMA = "OUTPUT_SIGMA"
+    OUTPUT_NEXT_VIEW = "OUTPUT_NEXT_VIEW"
 
     COMMAND = "reconstruct"
     DISPLAY = "Reconstruct"
@@ -165,6 +169,9 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         "Advanced: the model file (empty = the embedded default; a bare file name is looked up in "
         "the GeoRay models folder), the image band to match (the same in every view; empty = 1) "
         "and a scheduler (empty = in-process; local, threads or tcp://host:port of a Dask cluster).\n\n"
+        "Would another view help? (optional): a raster on the DSM grid of the expected reduction of σ, in "
+        "metres, if one more view like the present ones were added: where tasking the satellite again, or "
+        "adding an archive image, would help most. It needs the model's own fusion.\n\n"
         "The heights are only as absolute as the RPCs: correct the datum with Apply Control when "
         "you have ground control points."
     )
@@ -205,6 +212,9 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         self.addParameter(scheduler)
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_DSM, self.tr("DSM")))
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_SIGMA, self.tr("σ (height uncertainty)")))
+        self.addParameter(QgsProcessingParameterRasterDestination(
+            self.OUTPUT_NEXT_VIEW, self.tr("Would another view help? (σ reduction, m)"), optional=True,
+            createByDefault=False))
 
     def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS' name)
         ok, message = super().checkParameterValues(parameters, context)
@@ -272,6 +282,7 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         aoi_lonlat, aoi_file = self._aoi(parameters, context)
         out_dsm = self.parameterAsOutputLayer(parameters, self.OUTPUT_DSM, context)
         out_sigma = self.parameterAsOutputLayer(parameters, self.OUTPUT_SIGMA, context)
+        out_next = self._next_view_output(parameters, context)
         model = resolve_model(self.parameterAsFile(parameters, self.MODEL, context), settings.models_folder())
         args = reconstruct_args(
             views,
@@ -288,16 +299,30 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
             vertical_datum=option_value(DATUMS, self.parameterAsEnum(parameters, self.VERTICAL_DATUM, context))
             if given(parameters, self.VERTICAL_DATUM) else None,
             scheduler=(self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip() or None,
+            out_next_view=out_next,
         )
-        refuse_overwrite({"DSM output": out_dsm, "σ output": out_sigma},
+        outputs = [out_dsm, out_sigma] + ([out_next] if out_next else [])
+        refuse_overwrite({"DSM output": out_dsm, "σ output": out_sigma, "σ-reduction output": out_next},
                          {"view": views, "model file": model}, with_companions=("view",))
-        for directory in {os.path.dirname(out_dsm), os.path.dirname(out_sigma)}:
+        for directory in {os.path.dirname(path) for path in outputs}:
             if directory:
                 os.makedirs(directory, exist_ok=True)
-        self.run_backend(args, feedback, outputs=[out_dsm, out_sigma])
+        self.run_backend(args, feedback, outputs=outputs)
         require_file(out_dsm, "DSM")
         require_file(out_sigma, "σ raster")
         group = ResultGroup("GeoRay Reconstruct")
         load_on_completion(context, out_dsm, StyledResult.create(DSM, "DSM", group, 10, with_hillshade=True), self.OUTPUT_DSM)
         load_on_completion(context, out_sigma, StyledResult.create(SIGMA, "σ height uncertainty", group, 0, visible=False), self.OUTPUT_SIGMA)
-        return {self.OUTPUT_DSM: out_dsm, self.OUTPUT_SIGMA: out_sigma}
+        results = {self.OUTPUT_DSM: out_dsm, self.OUTPUT_SIGMA: out_sigma}
+        if out_next:
+            require_file(out_next, "σ-reduction raster")
+            load_on_completion(context, out_next, StyledResult.create(
+                NEXT_VIEW, "Would another view help? σ reduction", group, 1, visible=False), self.OUTPUT_NEXT_VIEW)
+            results[self.OUTPUT_NEXT_VIEW] = out_next
+        return results
+
+    def _next_view_output(self, parameters, context):
+        """The next-view raster's path, or None when the optional output was left empty."""
+        if not given(parameters, self.OUTPUT_NEXT_VIEW):
+            return None
+        return self.parameterAsOutputLayer(parameters, self.OUTPUT_NEXT_VIEW, context) or None

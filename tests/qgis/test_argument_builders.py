@@ -35,6 +35,14 @@ def test_reconstruct_args_pass_the_band_only_when_set(qgis_app):
     assert "--band" not in reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif")
 
 
+def test_reconstruct_args_pass_the_next_view_output_only_when_set(qgis_app):
+    from georay_qgis.algorithms.reconstruct import reconstruct_args
+
+    args = reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", out_next_view="g.tif")
+    assert args == ["--images", "a.tif", "b.tif", "--out-dsm", "d.tif", "--out-sigma", "s.tif", "--out-next-view", "g.tif"]
+    assert "--out-next-view" not in reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", out_next_view="")
+
+
 def test_resolve_model(tmp_path, qgis_app):
     from georay_qgis.algorithms.reconstruct import resolve_model
 

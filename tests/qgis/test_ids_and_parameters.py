@@ -4,7 +4,7 @@ import pytest
 
 EXPECTED = {
     "reconstruct": ["VIEWS", "REFERENCE_VIEW", "AOI", "AOI_LAYER", "RESOLUTION", "DEVICE", "MODEL",
-                    "BAND", "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA"],
+                    "BAND", "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA", "OUTPUT_NEXT_VIEW"],
     "applycontrol": ["DSM", "CONTROL_POINTS", "HEIGHT_FIELD", "MODE", "FIT", "OUTPUT", "OUTPUT_RESIDUALS", "OUTPUT_REPORT"],
     "scoreagainstreference": ["DSM", "SIGMA", "REFERENCE", "REFERENCE_POINTS", "REFERENCE_FILE", "REFERENCE_CRS",
                               "REFERENCE_DATUM", "DSM_DATUM", "CONTROL_K", "CLASSES", "CLASSES_CONVENTION", "MASK_WATER",

@@ -154,13 +154,38 @@ def test_score_error_raster_loads_with_diverging_ramp(georay_provider, tmp_path)
     assert items[len(items) // 2].color.name() == "#f7f7f7"
 
 
+def test_next_view_gain_gets_a_ramp_from_zero_with_its_own_legend_title(georay_provider, tmp_path):
+    from qgis.core import QgsMapLayerLegendUtils, QgsProject
+
+    from georay_qgis.styles import NEXT_VIEW, SIGMA, ResultGroup, StyledResult, style_path
+
+    values = np.linspace(0.3, 1.8, 48 * 48).reshape(48, 48)
+    values[:3, :3] = -9999.0
+    path = make_raster(tmp_path / "gain.tif", values, tags={"GEORAY_PRODUCT": "NEXT_VIEW_GAIN"})
+    group = ResultGroup("GeoRay Reconstruct")
+    load_like_processing(path, StyledResult.create(NEXT_VIEW, "Would another view help? σ reduction", group, 1,
+                                                   visible=False))
+    gain = layer_named("Would another view help? σ reduction")
+    shader, items = ramp(gain)
+    high = np.percentile(values[values != -9999.0], 98)
+    assert shader.minimumValue() == 0.0 and shader.maximumValue() == pytest.approx(high, abs=1e-6)
+    assert items[0].value == 0.0 and items[-1].value == pytest.approx(high)
+    lightness = [item.color.lightness() for item in items]
+    assert lightness == sorted(lightness, reverse=True)  # sequential: light = little to gain
+    assert shader.legendSettings().suffix() == " m"
+    assert style_path(NEXT_VIEW).read_text() != style_path(SIGMA).read_text()  # not mistaken for σ on the map
+    node = QgsProject.instance().layerTreeRoot().findLayer(gain.id())
+    assert QgsMapLayerLegendUtils.legendNodeUserLabel(node, 0) == "σ reduction with one more view (m)"
+    assert not node.itemVisibilityChecked()
+
+
 def test_every_style_file_loads(georay_provider, tmp_path):
     from qgis.core import QgsRasterLayer
 
-    from georay_qgis.styles import DSM, ERROR, HILLSHADE, SIGMA, apply_style, style_path
+    from georay_qgis.styles import DSM, ERROR, HILLSHADE, NEXT_VIEW, SIGMA, apply_style, style_path
 
     path = make_raster(tmp_path / "x.tif", surface(16))
-    for style in (DSM, HILLSHADE, SIGMA, ERROR):
+    for style in (DSM, HILLSHADE, SIGMA, ERROR, NEXT_VIEW):
         assert style_path(style).parent.name == "styles"
         layer = QgsRasterLayer(path, style)
         assert apply_style(layer, style) == ""

@@ -49,6 +49,9 @@ def add_arguments(p):
                    help="workers of --scheduler local/threads (default: cores)")
     p.add_argument("--out-dsm", required=True, help="output DSM GeoTIFF")
     p.add_argument("--out-sigma", required=True, help="output sigma GeoTIFF")
+    p.add_argument("--out-next-view", metavar="PATH", default=d("out_next_view"),
+                   help="optional output GeoTIFF on the DSM grid: the expected reduction of sigma (m) if one more "
+                        "view like the present ones were added (where another view would help)")
 
 
 def run(args, reporter):

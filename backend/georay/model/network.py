@@ -346,7 +346,8 @@ class GeoRayModel(nn.Module):
             out = self.forward(batch, fusion=fusion, datum=datum)
         finally:
             self.train(was_training)
-        res = {k: out[k][0].cpu().numpy() for k in ("height_m", "sigma_m", "fusion_weight", "h_mono_m", "valid")}
+        res = {k: out[k][0].cpu().numpy() for k in ("height_m", "sigma_m", "fusion_weight", "h_mono_m", "valid",
+                                                      "sigma_mv_m", "sigma_mono_m", "visible_fraction")}
         res["h_mv_rel_m"] = out["h_mv_rel_m"][0].double().cpu().numpy()
         res["height_rel_m"] = out["height_rel_m"][0].double().cpu().numpy()
         res["cols"], res["rows"] = geo.ref_cols, geo.ref_rows

@@ -1,7 +1,8 @@
 """Per-window height estimators: the GeoRay network and the classical plane sweep (a baseline).
 
 An estimator is called on one reference window's crops and returns heights and σ per output
-pixel (``stride`` reference pixels apart). Workers build each one once from its JSON spec
+pixel (``stride`` reference pixels apart), and with ``next_view=True`` a third layer: the
+expected σ reduction (m) if one more view were added (:mod:`georay.reconstruct.next_view`). Workers build each one once from its JSON spec
 (:meth:`georay.reconstruct.job.ReconstructJob.estimator_spec`) and reuse it.
 """
 
@@ -12,6 +13,12 @@ import json
 import numpy as np
 
 from georay.reconstruct.job import model_file
+from georay.reconstruct.next_view import (
+    network_streams,
+    next_view_gain_m,
+    sigma_with_one_more_view,
+    sweep_next_view_gain_m,
+)
 
 
 class NetworkEstimator:
@@ -37,13 +44,23 @@ class NetworkEstimator:
         cal = self.info.get("sigma_calibration") if calibrate and fusion is None and datum is None else None
         self.sigma_scale, self.sigma_floor_m = (cal["scale"], cal["datum_m"]) if cal else (1.0, 0.0)
 
-    def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket):
-        """Heights (m, RPC frame, NaN = none) and σ (m), float64 [H // stride, W // stride]."""
+    def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view=False):
+        """Heights (m, RPC frame, NaN = none) and σ (m), float64 [H // stride, W // stride].
+
+        With ``next_view``, also the expected σ reduction (m) if one more view were added (the
+        model's own fusion only: it needs σ_mv and σ_mono of the learned fusion).
+        """
         out = self.model.infer(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
                                fusion=self.fusion, datum=self.datum, device=self.device)
         keep = out["valid"] | (self.fusion == "mono-only")
         sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), self.sigma_floor_m)
-        return np.where(keep, out["height_m"], np.nan), sigma
+        height = np.where(keep, out["height_m"], np.nan)
+        if not next_view:
+            return height, sigma
+        if self.fusion not in (None, "learned"):
+            raise ValueError(f"the next-view gain needs the model's own fusion, not {self.fusion!r}")
+        sigma_next = sigma_with_one_more_view(*network_streams(out, len(src_imgs)))
+        return height, sigma, next_view_gain_m(out["sigma_m"], sigma_next, self.sigma_scale, self.sigma_floor_m)
 
 
 class SweepEstimator:
@@ -71,12 +88,19 @@ class SweepEstimator:
         self.patch = patch
         self.cascade = CascadeConfig(enabled=True)
 
-    def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket):
-        """Heights (m, RPC frame, NaN where the match is weak) and σ (m), float64 [H, W]."""
+    def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view=False):
+        """Heights (m, RPC frame, NaN where the match is weak) and σ (m), float64 [H, W].
+
+        With ``next_view``, also the expected σ reduction (m) if one more view were added: the
+        sweep has no monocular stream and no per-pixel visibility, so σ · (1 − √(S / (S + 1))).
+        """
         from georay.reconstruct.sweep_cascade import cascade_sweep
 
-        return cascade_sweep(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, self.steps,
-                             self.cascade, self.patch)
+        height, sigma = cascade_sweep(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
+                                      self.steps, self.cascade, self.patch)
+        if not next_view:
+            return height, sigma
+        return height, sigma, sweep_next_view_gain_m(sigma, len(src_imgs))
 
 
 _ESTIMATORS: dict = {}

@@ -26,6 +26,8 @@ class ReconstructJob:
     Attributes:
         images: 2..6 image paths, each with its RPC camera.
         out_dsm, out_sigma: GeoTIFF paths to write (two different files).
+        out_next_view: optional third GeoTIFF on the DSM grid: the expected σ reduction (m) if one
+            more view were added (:mod:`georay.reconstruct.next_view`); None = not written.
         reference_view: index into ``images`` of the view whose pixels are reconstructed.
         aoi: area of interest ``"minlon,minlat,maxlon,maxlat"`` degrees, or None.
         aoi_file: area of interest as a GeoJSON polygon file, or None.
@@ -43,12 +45,13 @@ class ReconstructJob:
             fine like the network's cascade, :mod:`georay.reconstruct.sweep_cascade`).
         scheduler: None (in-process), ``threads``, ``local`` or ``tcp://host:port`` (Dask).
         workers: workers of ``threads`` / ``local``; None = the CPU cores.
-        extra_tags: further GeoTIFF tags for both outputs.
+        extra_tags: further GeoTIFF tags for every output.
     """
 
     images: list[str]
     out_dsm: str
     out_sigma: str
+    out_next_view: str | None = None
     reference_view: int = 0
     aoi: str | None = None
     aoi_file: str | None = None
@@ -86,8 +89,8 @@ def check_job(job: ReconstructJob) -> None:
     Raises:
         BadInput: too few or too many views, a reference index out of range, an unknown datum
             or estimator, a resolution that is not a positive number, a band below 1, a missing
-            model file, a missing output folder, one file for both outputs, or a window and
-            overlap that do not tile.
+            model file, a missing output folder, one file for two outputs, a next-view output
+            with an ablation fusion, or a window and overlap that do not tile.
     """
     _check_views(job)
     if job.vertical_datum not in VERTICAL_DATUMS:
@@ -100,7 +103,7 @@ def check_job(job: ReconstructJob) -> None:
     _check_outputs(job)
     from georay.io import refuse_overwrite  # no output may be an input (a view, its RPC file, the model)
 
-    refuse_overwrite({"--out-dsm": job.out_dsm, "--out-sigma": job.out_sigma},
+    refuse_overwrite(_outputs(job),
                      {"--images": job.images, "--model": job.model, "--aoi-file": job.aoi_file}, ("--images",))
 
 
@@ -139,9 +142,21 @@ def model_file(model: str | None) -> Path:
     return path
 
 
+def _outputs(job: ReconstructJob) -> dict[str, str]:
+    """Option name → path of every output the job writes."""
+    outputs = {"--out-dsm": job.out_dsm, "--out-sigma": job.out_sigma, "--out-next-view": job.out_next_view}
+    return {name: path for name, path in outputs.items() if path}
+
+
 def _check_outputs(job: ReconstructJob) -> None:
-    for out in (job.out_dsm, job.out_sigma):
+    seen: dict[Path, str] = {}
+    for name, out in _outputs(job).items():
         if not Path(out).parent.exists():
             raise BadInput(f"output folder {Path(out).parent} does not exist: create it or choose another path")
-    if Path(job.out_dsm).resolve() == Path(job.out_sigma).resolve():
-        raise BadInput("--out-dsm and --out-sigma must be two different files")
+        key = Path(out).resolve()
+        if key in seen:
+            raise BadInput(f"{seen[key]} and {name} must be two different files")
+        seen[key] = name
+    if job.out_next_view and job.fusion not in (None, "learned"):
+        raise BadInput(f"--out-next-view needs the model's own fusion (it combines σ_mv and σ_mono as the model "
+                       f"does): leave --fusion {job.fusion} out, or --out-next-view")

@@ -14,7 +14,8 @@ The steps (DESIGN.md §2, §4), all from the images and RPCs alone, in the order
 6. the window plan (:mod:`georay.reconstruct.plan`): overlapping windows, each with its own
    height bracket, each an independent task (:func:`georay.reconstruct.worker.run_window`);
 7. the windows run in-process or on Dask (:mod:`georay.reconstruct.scheduler`) and a block
-   writer (:mod:`georay.reconstruct.writer`) streams their results into the two GeoTIFFs.
+   writer (:mod:`georay.reconstruct.writer`) streams their results into the GeoTIFFs: the DSM,
+   σ and, when asked, the next-view gain (:mod:`georay.reconstruct.next_view`).
 
 The per-window estimator is the GeoRay network or the classical plane sweep, a baseline for
 evaluation and tests (:mod:`georay.reconstruct.estimators`).
@@ -57,7 +58,7 @@ MIN_RELIABLE_PX = 384
 
 
 def reconstruct(job: ReconstructJob, reporter) -> dict:
-    """Run a reconstruction; writes ``job.out_dsm`` and ``job.out_sigma`` atomically.
+    """Run a reconstruction; writes ``job.out_dsm``, ``job.out_sigma`` (and ``job.out_next_view``) atomically.
 
     Returns:
         JSON-ready outputs: paths, grid, bracket, pointing corrections, timings, device, the band
@@ -102,8 +103,8 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
                  f"{grid.height} grid at {grid.resolution_m:g} m (EPSG:{grid.epsg})")
 
     tags = product_tags(job, estimator, ref.path, bracket, pointing)
-    with output_rasters(job.out_dsm, job.out_sigma, grid, tags) as (dsm_ds, sig_ds):
-        writer = BlockWriter(dsm_ds, sig_ds, grid, region, plan.expected, job.vertical_datum)
+    with output_rasters(job.out_dsm, job.out_sigma, grid, tags, job.out_next_view) as (dsm_ds, sig_ds, gain_ds):
+        writer = BlockWriter(dsm_ds, sig_ds, grid, region, plan.expected, job.vertical_datum, gain_ds)
         stats = execute(plan.tasks, plan.blocks, writer, job.scheduler, job.workers, reporter)
         writer.close()
         _require_heights(writer)
@@ -117,7 +118,7 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
         "device": str(estimator.device), "seconds": time.monotonic() - t_start,
         "window_seconds_median": float(np.median(secs)), "peak_open_blocks": writer.peak_blocks,
         "reference_window": list(window), "vertical_datum": job.vertical_datum, "band": job.band,
-        "warnings": warnings, **stats,
+        "warnings": warnings, **stats, **({"next_view_gain": str(job.out_next_view)} if job.out_next_view else {}),
     }
 
 

@@ -72,7 +72,8 @@ def plan_windows(job: ReconstructJob, ref: View, srcs: list[View], src_rpcs: lis
             continue
         index = len(plan.tasks)
         plan.tasks.append(WindowTask(index, ref.path, [s.path for s in srcs], ref.rpc, src_rpcs, twin, wbracket,
-                                     spec, grid, cells, job.overlap_px, threads, job.band))
+                                     spec, grid, cells, job.overlap_px, threads, job.band,
+                                     next_view=job.out_next_view is not None))
         plan.blocks[index] = blocks_touched(cells)
         for b in plan.blocks[index]:
             plan.expected[b] = plan.expected.get(b, 0) + 1

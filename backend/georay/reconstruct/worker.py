@@ -4,7 +4,8 @@ Each output pixel of the estimator is cut into ``sub`` × ``sub`` sub-rays so th
 cell receives several rays; the sub-rays' heights are bilinear on smooth ground and the pixel's
 own across an edge (:func:`upsample_heights`). Cut at those heights, the rays are gridded onto
 the window's box of output cells (highest point per cell, small gaps filled), each cell with
-the blend weight of its ray (linear ramps over the window overlap).
+the blend weight of its ray (linear ramps over the window overlap). The optional next-view gain
+(:mod:`georay.reconstruct.next_view`) is gridded like σ: each cell takes its chosen ray's value.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class WindowTask:
     overlap_px: int
     torch_threads: int | None = None
     band: int = 1  # the image band read, 1-based
+    next_view: bool = False  # also grid the expected σ reduction with one more view
 
 
 @dataclass
@@ -55,6 +57,7 @@ class WindowResult:
     s_w: np.ndarray  # Σ w·σ
     w: np.ndarray  # Σ w
     seconds: float
+    g_w: np.ndarray | None = None  # Σ w·gain (next-view σ reduction), when the task asked for it
 
 
 def run_window(task: WindowTask) -> WindowResult:
@@ -68,12 +71,17 @@ def run_window(task: WindowTask) -> WindowResult:
     wins = _source_windows(task)
     ref_img = View(task.ref_path, task.ref_rpc, 0, 0, task.band).read(*task.window)
     src_imgs = [View(p, rpc, 0, 0, task.band).read(*x) for p, rpc, x in zip(task.src_paths, task.src_rpcs, wins)]
-    height, sigma = est(ref_img, src_imgs, task.ref_rpc, task.src_rpcs, task.window, wins, task.bracket)
-    dsm, sig, wcell = _grid_window(task, height, sigma, est.stride)
+    crops = (ref_img, src_imgs, task.ref_rpc, task.src_rpcs, task.window, wins, task.bracket)
+    if task.next_view:
+        height, sigma, gain = est(*crops, next_view=True)
+    else:
+        (height, sigma), gain = est(*crops), None
+    dsm, sig, wcell, gcell = _grid_window(task, height, sigma, est.stride, gain)
     got = np.isfinite(dsm) & np.isfinite(sig) & np.isfinite(wcell) & (wcell > 0)
     wv = np.where(got, wcell, 0.0).astype(np.float64)
+    g_w = None if gcell is None else np.where(got, gcell * wv, 0.0)
     return WindowResult(task.index, task.cells, np.where(got, dsm * wv, 0.0), np.where(got, sig * wv, 0.0), wv,
-                        time.monotonic() - t0)
+                        time.monotonic() - t0, g_w)
 
 
 def _source_windows(task: WindowTask) -> list[tuple[int, int, int, int]]:
@@ -83,12 +91,16 @@ def _source_windows(task: WindowTask) -> list[tuple[int, int, int, int]]:
     return [source_window(task.ref_rpc, rpc, task.window, task.bracket, size=size) for rpc in task.src_rpcs]
 
 
-def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride: int):
+def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride: int, gain=None):
     """Cut the window's sub-rays at their heights and grid them onto its cell box.
 
+    Args:
+        height, sigma: the estimator's [oh, ow] output (m); gain: its next-view gain (m) or None.
+
     Returns:
-        (dsm, sigma, weight) float32 [rows, cols] of ``task.cells``: the highest point per cell,
-        its σ and its blend weight, small gaps filled, NaN elsewhere.
+        (dsm, sigma, weight, gain) float32 [rows, cols] of ``task.cells``: the highest point per
+        cell, its σ, its blend weight and its gain (None without ``gain``), small gaps filled,
+        NaN elsewhere.
     """
     from georay.camera.geodesy import lonlat_to_utm
 
@@ -111,7 +123,12 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
     _, wcell = splat_points(box, x, y, H[ok], W[ok])  # the blend weight of each cell's chosen ray
     hit = np.isfinite(dsm)
     dsm, sig = fill_small_gaps(dsm, sig, FILL_PX)
-    return dsm, sig, fill_values(np.nan_to_num(wcell, nan=0.0), hit, FILL_PX)
+    wcell = fill_values(np.nan_to_num(wcell, nan=0.0), hit, FILL_PX)
+    if gain is None:
+        return dsm, sig, wcell, None
+    _, G = upsample_heights(height, gain, sub)  # the heights' choice of bilinear or own value, as for σ
+    _, gcell = splat_points(box, x, y, H[ok], G[ok])  # the gain of each cell's chosen ray
+    return dsm, sig, wcell, fill_values(gcell, hit, FILL_PX)
 
 
 def blend_ramp(n: int, overlap: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The DSM and σ GeoTIFFs, written block by block as window results arrive.
+"""The DSM and σ GeoTIFFs (and the optional next-view gain), written block by block as window results arrive.
 
 Each window's weighted cells are added into ``BLOCK`` × ``BLOCK`` output blocks; a block is
 written as soon as every window touching it is in, so no full-scene array is ever held and
@@ -41,10 +41,12 @@ class BlockWriter:
         region: shapely polygon (lon, lat degrees); cells outside it are nodata.
         expected: block (bi, bj) → number of windows that touch it.
         vertical_datum: ``ellipsoid`` or ``egm96`` (heights converted on writing).
+        gain_ds: the next-view gain's dataset, or None (then results carry no gain).
     """
 
-    def __init__(self, dsm_ds, sigma_ds, grid: Grid, region, expected: dict, vertical_datum: str):
-        self.dsm_ds, self.sigma_ds = dsm_ds, sigma_ds
+    def __init__(self, dsm_ds, sigma_ds, grid: Grid, region, expected: dict, vertical_datum: str, gain_ds=None):
+        self.dsm_ds, self.sigma_ds, self.gain_ds = dsm_ds, sigma_ds, gain_ds
+        self.bands = 3 if gain_ds is None else 4  # Σ w·H, Σ w·σ, Σ w (, Σ w·gain)
         self.grid = grid
         self.region = region
         self.expected = dict(expected)  # block (bi, bj) -> windows still to come
@@ -66,7 +68,7 @@ class BlockWriter:
             r0, c0, h, w = self._block_slice(bi, bj)
             acc = self.acc.get((bi, bj))
             if acc is None:
-                acc = self.acc[(bi, bj)] = np.zeros((3, h, w))
+                acc = self.acc[(bi, bj)] = np.zeros((self.bands, h, w))
             # overlap of the window's cell box with the block
             a0, a1 = max(r0, gr0), min(r0 + h, gr0 + nr)
             b0, b1 = max(c0, gc0), min(c0 + w, gc0 + nc)
@@ -76,6 +78,8 @@ class BlockWriter:
                 acc[0][dst] += res.h_w[src]
                 acc[1][dst] += res.s_w[src]
                 acc[2][dst] += res.w[src]
+                if self.gain_ds is not None:
+                    acc[3][dst] += res.g_w[src]
             self.expected[(bi, bj)] -= 1
             self.peak_blocks = max(self.peak_blocks, len(self.acc))
             if self.expected[(bi, bj)] == 0:
@@ -90,7 +94,7 @@ class BlockWriter:
         r0, c0, h, w = self._block_slice(bi, bj)
         acc = self.acc.pop((bi, bj), None)
         if acc is None:
-            acc = np.zeros((3, h, w))
+            acc = np.zeros((self.bands, h, w))
         x = self.grid.west_m + (c0 + np.arange(w) + 0.5) * self.grid.resolution_m
         y = self.grid.north_m - (r0 + np.arange(h) + 0.5) * self.grid.resolution_m
         gx, gy = np.meshgrid(x, y)
@@ -108,6 +112,10 @@ class BlockWriter:
         win = Window(c0, r0, w, h)
         self.dsm_ds.write(np.where(np.isfinite(dsm), dsm, NODATA).astype(np.float32)[None], window=win)
         self.sigma_ds.write(np.where(np.isfinite(sig), sig, NODATA).astype(np.float32)[None], window=win)
+        if self.gain_ds is not None:  # where the DSM has a height
+            with np.errstate(invalid="ignore", divide="ignore"):
+                gain = np.where(np.isfinite(dsm), acc[3] / acc[2], np.nan)
+            self.gain_ds.write(np.where(np.isfinite(gain), gain, NODATA).astype(np.float32)[None], window=win)
         self.written.add((bi, bj))
 
     def close(self) -> None:
@@ -121,7 +129,7 @@ class BlockWriter:
 
 
 def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dict:
-    """GeoTIFF tags of both outputs: model, views, datum, bracket, σ calibration, pointing, the job.
+    """GeoTIFF tags of every output: model, views, datum, bracket, σ calibration, pointing, the job.
 
     Args:
         job: the :class:`georay.reconstruct.job.ReconstructJob`.
@@ -140,12 +148,18 @@ def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dic
     }
 
 
-@contextlib.contextmanager
-def output_rasters(out_dsm: str, out_sigma: str, grid: Grid, tags: dict):
-    """Yield the DSM and σ datasets open for writing under temporary names.
+#: what each output is: GEORAY_PRODUCT tag, band description
+PRODUCTS = (("DSM", "height"), ("SIGMA", "sigma"), ("NEXT_VIEW_GAIN", "next_view_gain"))
+NEXT_VIEW_MEANING = "expected reduction of sigma (m) if one more view like the present ones were added"
 
-    On success both get ``tags``, band names and units and overviews, and are renamed to
-    ``out_dsm`` and ``out_sigma``; on failure neither path is touched.
+
+@contextlib.contextmanager
+def output_rasters(out_dsm: str, out_sigma: str, grid: Grid, tags: dict, out_next_view: str | None = None):
+    """Yield the DSM, σ and next-view gain datasets open for writing under temporary names.
+
+    The gain's dataset is None when ``out_next_view`` is None. On success every dataset gets
+    ``tags``, its band name and unit and overviews, and is renamed to its path; on failure no
+    path is touched.
     """
     import rasterio
 
@@ -153,11 +167,14 @@ def output_rasters(out_dsm: str, out_sigma: str, grid: Grid, tags: dict):
 
     profile = geotiff_profile(grid.width, grid.height, grid.crs, grid.transform)
     profile.update(tiled=True, blockxsize=BLOCK, blockysize=BLOCK)
-    with atomic_output(out_dsm) as tdsm, atomic_output(out_sigma) as tsig:
-        with rasterio.open(tdsm, "w", **profile) as dsm_ds, rasterio.open(tsig, "w", **profile) as sig_ds:
-            yield dsm_ds, sig_ds
-            for ds, product, name in ((dsm_ds, "DSM", "height"), (sig_ds, "SIGMA", "sigma")):
-                ds.update_tags(**{k: str(v) for k, v in tags.items()}, GEORAY_PRODUCT=product)
-                ds.set_band_description(1, name)
-                ds.set_band_unit(1, "metre")
-                build_overviews(ds)
+    paths = [p for p in (out_dsm, out_sigma, out_next_view) if p is not None]
+    with contextlib.ExitStack() as stack:
+        datasets = [stack.enter_context(rasterio.open(stack.enter_context(atomic_output(p)), "w", **profile))
+                    for p in paths]
+        yield datasets[0], datasets[1], datasets[2] if out_next_view is not None else None
+        for ds, (product, name) in zip(datasets, PRODUCTS):
+            extra = {"GEORAY_NEXT_VIEW": NEXT_VIEW_MEANING} if product == "NEXT_VIEW_GAIN" else {}
+            ds.update_tags(**{k: str(v) for k, v in tags.items()}, GEORAY_PRODUCT=product, **extra)
+            ds.set_band_description(1, name)
+            ds.set_band_unit(1, "metre")
+            build_overviews(ds)
