@@ -11,7 +11,10 @@ change. History:
   output grid and heights changed (279 → 280 rows); the network's batch refactoring
   (``model/batch.py``) and per-ray hypotheses were checked bit-identical before that change.
   From then on the sums are those of one torch thread, which the test sets: float sums in the
-  network's convolutions depend on the thread count, and other tests (training) change it.
+  network's convolutions depend on the thread count, and other tests (training) change it;
+- the embedded default became the transfer model (issue 13: stage B of configs/transfer_stage_b.json,
+  the coarse-to-fine cascade, σ calibration pooled over L1-L5): new weights, new sums; the grid is
+  the same.
 """
 
 import hashlib
@@ -24,8 +27,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "ff827f041c48a0571e4c007fee984bedd37f1849018ff681fc1af808b931070b",
-    "sigma": "b2bda41f5891b9142adf4e4a017359ae6d3316864dcc266fbb697e2d827e1974",
+    "dsm": "20a3a0603a8d205dabad7f58b1f12b5144535146814836734c140019f09d7f49",
+    "sigma": "d5182f3eeede1461146006cc12ecfdbe2f05290bd2c3ee1c09b06147a621aaa3",
 }
 SHAPE = (280, 303)
 

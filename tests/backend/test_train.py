@@ -58,18 +58,16 @@ def test_shipped_configs_build_their_models(name, tmp_path):
     model = GeoRayModel(ModelConfig.from_dict(cfg.model))
     size = save_model(model, tmp_path / "m.safetensors").stat().st_size
     assert size <= 50e6  # the embedded default must stay ≤ 50 MB
-    if name.startswith("embedded_default"):  # the shipped model is what these recipes build
+    if name.startswith(("embedded_default", "transfer_stage")):  # the recipes of the shipped model, in order
         from georay.embedded import default_model_path
         from georay.model.checkpoint import read_checkpoint
 
-        assert read_checkpoint(default_model_path())[0].to_dict() == ModelConfig.from_dict(cfg.model).to_dict()
-    if name.startswith("transfer_stage"):  # they go on from the embedded default's weights, with the cascade
-        from georay.embedded import default_model_path
-        from georay.model.checkpoint import read_checkpoint
-
-        built = ModelConfig.from_dict(cfg.model)
-        assert built.cascade.enabled and cfg.sampler["refine_p"] > 0 and cfg.sampler["views"][0] == 2
-        assert read_checkpoint(default_model_path())[0].weights_layout() == built.weights_layout()
+        shipped, built = read_checkpoint(default_model_path())[0], ModelConfig.from_dict(cfg.model)
+        assert shipped.weights_layout() == built.weights_layout()  # each stage goes on from the one before
+        if name == "transfer_stage_b.json":  # the last stage: the shipped model is what it builds
+            assert shipped.to_dict() == built.to_dict()
+        if name.startswith("transfer_stage"):  # with the cascade, every stage of it, 2-4 views
+            assert built.cascade.enabled and cfg.sampler["refine_p"] > 0 and cfg.sampler["views"][0] == 2
 
 
 def test_held_out_seeds_are_refused(tmp_path):
