@@ -71,6 +71,13 @@ def render(rpc: RPCModel, size: int, centre, seed: int):
     return np.clip(1500 + 2000 * alb + noise, 0, 65535).astype(np.uint16), z.astype(np.float32)
 
 
+def rendered_views(size: int, seed: int) -> tuple[list[RPCModel], list[np.ndarray], np.ndarray]:
+    """The three cameras of :func:`cameras`, their rendered images and the height each view-0 pixel sees."""
+    rpcs, centre = cameras(size)
+    images, truths = zip(*(render(r, size, centre, seed) for r in rpcs))
+    return rpcs, list(images), truths[0]
+
+
 def make_tile(out_dir, seed: int = 0, size: int = 96) -> Path:
     """Write a 3-view tile (view_i.tif with RPC tags, truth_view_0.tif, scene.json) to ``out_dir``."""
     import warnings

@@ -18,7 +18,7 @@ from georay.model.config import CascadeConfig
 from georay.model.rays import Bracket, Window, compute_ray_geometry
 from georay.training.tiles import crop
 
-from .model_scenes import TINY_MODEL, cameras, render
+from .model_scenes import TINY_MODEL, rendered_views
 
 SIZE = 128
 REF_WIN = (32, 32, 64, 64)
@@ -28,10 +28,9 @@ TINY = TINY_MODEL
 
 @pytest.fixture(scope="module")
 def scene():
-    rpcs, centre = cameras(SIZE)
-    images, truths = zip(*(render(r, SIZE, centre, seed=5) for r in rpcs))
-    truth = truths[0][32:96, 32:96]
-    return {"rpcs": rpcs, "images": list(images), "truth": truth}
+    rpcs, images, truth0 = rendered_views(SIZE, seed=5)
+    truth = truth0[32:96, 32:96]
+    return {"rpcs": rpcs, "images": images, "truth": truth}
 
 
 def windows(scene, bracket, order=(1, 2), rpcs=None):

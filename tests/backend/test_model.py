@@ -18,7 +18,7 @@ from georay.model import Bracket, GeoRayModel, ModelConfig, Window, compute_ray_
 from georay.model.backbones import LoRALinear, TinyViT
 from georay.model.checkpoint import resolve_device
 
-from .model_scenes import TINY_MODEL, cameras, render
+from .model_scenes import TINY_MODEL, rendered_views
 
 SIZE = 64
 REF_WIN = (16, 16, 32, 32)
@@ -31,13 +31,12 @@ TINY = TINY_MODEL
 @pytest.fixture(scope="module")
 def scene():
     """Three cameras, their rendered 64-px images, truth of view 0, a bracket and windows."""
-    rpcs, centre = cameras(SIZE)
-    images, truths = zip(*(render(r, SIZE, centre, seed=3) for r in rpcs))
-    truth = truths[0][16:48, 16:48]
+    rpcs, images, truth0 = rendered_views(SIZE, seed=3)
+    truth = truth0[16:48, 16:48]
     bracket = Bracket(float(truth.min()) - 6.0, float(truth.max()) + 6.0)
     wins = [Window(*source_window(rpcs[0], r, REF_WIN, (bracket.lo_m, bracket.hi_m), size=SRC_SIZE))
             for r in rpcs[1:]]
-    return {"rpcs": rpcs, "images": list(images), "bracket": bracket, "src_windows": wins, "truth": truth}
+    return {"rpcs": rpcs, "images": images, "bracket": bracket, "src_windows": wins, "truth": truth}
 
 
 def crops(scene, order=(1, 2)):
