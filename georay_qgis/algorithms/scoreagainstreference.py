@@ -45,6 +45,8 @@ HEADLINE = {
     "abs_bias_m": "Abs. bias, mean (m)", "abs_rmse_m": "Abs. RMSE (m)", "abs_nmad_m": "Abs. NMAD (m)",
     "abs_le90_m": "Abs. LE90 (m)", "aln_nmad_m": "Aln. NMAD (m)", "aln_le90_m": "Aln. LE90 (m)",
     "completeness_1_pct": "Completeness at 1 m, aligned (%)", "correctness_1_pct": "Correctness at 1 m, aligned (%)",
+    "blunder_regions": "Blunder regions (error > 10 m, ≥ 100 cells)",
+    "unflagged_blunder_regions": "Blunder regions that σ leaves unflagged (σ < error / 3)",
 }
 
 

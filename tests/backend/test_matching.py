@@ -112,3 +112,15 @@ def test_interpolated_warp_matches_tracing_every_pixel(pair):
     small = warp_coordinates(ref, src, 2330.0, 9, 12)  # below two knot spacings: traced exactly
     lon, lat = ref.localize(cols[:9, :12], rows[:9, :12], np.full((9, 12), 2330.0))
     assert np.allclose(small[0], src.project(lon, lat, np.full((9, 12), 2330.0))[0], atol=1e-9)
+
+
+def test_the_bracket_keeps_a_feature_on_one_per_cent_of_the_pixels():
+    """A tower's roof (or a hill in a corner) on 1 % of the confident pixels stays inside the
+    bracket; a few stray matches (0.2 %) do not widen it."""
+    from georay.reconstruct.matching import trimmed_range
+
+    ground = np.linspace(0.0, 10.0, 9900)
+    lo, med, hi = trimmed_range(np.concatenate([ground, np.full(100, 100.0)]), 0.2, 5.0)
+    assert hi >= 100.0 + 5.0 and lo == pytest.approx(0.0 - 0.2 * 100.0, abs=0.5) and med == pytest.approx(5.05, abs=0.1)
+    lo, _, hi = trimmed_range(np.concatenate([ground, np.full(20, 300.0)]), 0.2, 5.0)
+    assert hi < 20.0 and lo == pytest.approx(-5.0, abs=0.1)  # span ~10 m: the 5 m floor

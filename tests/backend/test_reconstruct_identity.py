@@ -14,7 +14,11 @@ change. History:
   network's convolutions depend on the thread count, and other tests (training) change it;
 - the embedded default became the transfer model (issue 13: stage B of configs/transfer_stage_b.json,
   the coarse-to-fine cascade, σ calibration pooled over L1-L5): new weights, new sums; the grid is
-  the same.
+  the same;
+- the height brackets keep the 0.5–99.5 % range of the sweep heights (was 2–98 %) with wider margins
+  (a fifth of the span for the scene, a quarter for a window): the 2 % cut off towers' roofs and hills
+  in a tile's corner (validation seeds 8000–8003: Abs. MAE L1 1.05 → 0.98, L2 2.07 → 1.59, L3 10.90 →
+  9.61 m); the grid is the same.
 """
 
 import hashlib
@@ -27,8 +31,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "20a3a0603a8d205dabad7f58b1f12b5144535146814836734c140019f09d7f49",
-    "sigma": "d5182f3eeede1461146006cc12ecfdbe2f05290bd2c3ee1c09b06147a621aaa3",
+    "dsm": "b3b0e42ce4a13db2271ee06dfca2670a54ca2e974e9bd2f26a92fbd80c877770",
+    "sigma": "a8505cf656990562bb9b06d1a06e2391ff7eb4fabe07260f9edd44559730e3e9",
 }
 SHAPE = (280, 303)
 

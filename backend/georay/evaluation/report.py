@@ -72,6 +72,8 @@ METRIC_ROWS = [
     ("Interval coverage 95 % (relief)", "%", ("uncertainty", "relief", "interval_coverage_pct", "0.95")),
     ("AUSE (absolute)", "m", ("uncertainty", "abs", "ause_m")),
     ("AUSE (relief)", "m", ("uncertainty", "relief", "ause_m")),
+    ("Blunder regions (error > 10 m, at least 100 cells)", "", ("blunders", "regions")),
+    ("Blunder regions σ leaves unflagged (σ < error / 3)", "", ("blunders", "unflagged_regions")),
 ]
 
 

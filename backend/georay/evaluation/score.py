@@ -54,6 +54,7 @@ import numpy as np
 
 from georay.errors import BadInput
 from georay.evaluation.alignment import DEFAULT_MAX_SHIFT_M, align
+from georay.evaluation.blunders import blunder_regions
 from georay.evaluation.error_metrics import PAG_THRESHOLDS_M, error_stats, frame_metrics, pag_c  # noqa: F401 (re-exported)
 from georay.evaluation.json_number import json_number
 from georay.evaluation.land_cover import WATER
@@ -133,8 +134,9 @@ def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[flo
         :class:`ScoreResult`; ``metrics`` has ``k``, ``counts``, ``abs``, ``aln`` (each with the
         field statistics of :func:`georay.evaluation.error_metrics.frame_metrics`), ``alignment``,
         ``reg``, ``pag_c_pct``, ``pag_c_abs_pct``, ``coverage_pct``, ``rf_pct``, ``edges``,
-        ``strata`` (:func:`georay.evaluation.strata.strata_metrics`), ``water_mask`` and, with σ,
-        ``uncertainty``.
+        ``strata`` (:func:`georay.evaluation.strata.strata_metrics`), ``water_mask``, ``blunders``
+        (:func:`georay.evaluation.blunders.blunder_regions`: regions of error > 10 m and whether σ
+        flags them) and, with σ, ``uncertainty``.
     """
     dsm = np.asarray(dsm, float)
     reference = np.asarray(reference, float)
@@ -171,6 +173,7 @@ def score_arrays(dsm: np.ndarray, reference: np.ndarray, pixel_size_m: tuple[flo
         ok = ev & np.isfinite(sigma) & (sigma > 0)
         metrics["uncertainty"] = uncertainty_metrics(error[ok], sigma[ok]) if ok.any() else None
         metrics["counts"]["omega_sigma"] = int(ok.sum())
+    metrics["blunders"] = blunder_regions(error, sigma)
     return ScoreResult(metrics=metrics, error=error, error_reg=error_reg)
 
 
@@ -219,7 +222,8 @@ def headline(metrics: dict) -> dict:
     Keys: ``abs_mae_m``, ``aln_mae_m``, ``reg``, ``pag_c_2.5_pct``, ``pag_c_7.5_pct``,
     ``coverage_pct``, ``rf_pct``, ``edge_mae_m``, the field's ``abs_bias_m`` (mean), ``abs_rmse_m``,
     ``abs_nmad_m``, ``abs_le90_m``, ``aln_nmad_m``, ``aln_le90_m``, ``completeness_1_pct`` and
-    ``correctness_1_pct`` (aligned frame, 1 m) and, with σ, ``nll``, ``cov68_pct``,
+    ``correctness_1_pct`` (aligned frame, 1 m), ``blunder_regions`` and
+    ``unflagged_blunder_regions`` (:func:`georay.evaluation.blunders.blunder_regions`) and, with σ, ``nll``, ``cov68_pct``,
     ``cov95_pct``, ``cov68_relief_pct``, ``cov95_relief_pct``, ``ause_m``. None where undefined.
     """
     row = {
@@ -239,6 +243,8 @@ def headline(metrics: dict) -> dict:
         "aln_le90_m": metrics["aln"].get("le90_m"),
         "completeness_1_pct": metrics["aln"].get("completeness_pct", {}).get("1"),
         "correctness_1_pct": metrics["aln"].get("correctness_pct", {}).get("1"),
+        "blunder_regions": metrics.get("blunders", {}).get("regions"),
+        "unflagged_blunder_regions": metrics.get("blunders", {}).get("unflagged_regions"),
     }
     unc = metrics.get("uncertainty")
     if unc:

@@ -89,6 +89,20 @@ def _sweep_once(ref_img, ref, src_imgs, srcs, lo, hi, factor, parallax_step_px, 
 
 
 COARSE_PX = 128  # stage-1 sweep image size across, px
+#: Share (%) of the confident sweep heights left out at each end of a bracket: a few stray matches.
+#: It was 2 %, which cut off a tower's roofs or a hill in a tile's corner (held-out L1/L3: up to 7 %
+#: of the truth outside the scene bracket, errors of 20–30 m there that σ did not flag).
+BRACKET_TRIM_PCT = 0.5
+SCENE_MARGIN_FRACTION = 0.2  #: the scene bracket's margin, a share of its trimmed span
+
+
+def trimmed_range(hs: np.ndarray, margin_fraction: float, min_margin_m: float) -> tuple[float, float, float]:
+    """(lo, median, hi) of a bracket from confident sweep heights ``hs`` (m): the range between the
+    :data:`BRACKET_TRIM_PCT` percentiles, widened at each end by max(``min_margin_m``,
+    ``margin_fraction`` × that range). Heights in, heights out: it shifts exactly with the vertical origin."""
+    lo, med, hi = np.percentile(hs, [BRACKET_TRIM_PCT, 50.0, 100.0 - BRACKET_TRIM_PCT])
+    margin = max(min_margin_m, margin_fraction * (hi - lo))
+    return float(lo - margin), float(med), float(hi + margin)
 
 
 def sweep_factors(size_px: int, coarse_px: int = COARSE_PX) -> tuple[int, int]:
@@ -105,7 +119,8 @@ def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray]
 
     Stage 1 sweeps the whole RPC height range (h_off ± h_scale of the reference) with the images
     reduced to about ``coarse_px`` pixels across; stage 2 sweeps that result at twice the
-    resolution. The bracket is the 2–98 % range of confident heights plus a margin.
+    resolution. The bracket is the trimmed range of confident heights plus a margin
+    (:func:`trimmed_range`).
 
     Equivariance: every hypothesis is anchored to the RPC height offset, so shifting every RPC's
     height offset by δ shifts the bracket by exactly δ.
@@ -124,11 +139,12 @@ def sweep_bracket(ref_img: np.ndarray, ref: RPCModel, src_imgs: list[np.ndarray]
                 "check that the images overlap and show the same area, and that each carries its own RPC"
             )
         hs = heights[best[confident]]
-        p2, p50, p98 = np.percentile(hs, [2, 50, 98])
-        margin = margin_m if margin_m is not None else max(4 * step, 0.1 * (p98 - p2), 5.0)
-        lo, hi = p2 - margin, p98 + margin
+        if margin_m is None:
+            lo, p50, hi = trimmed_range(hs, SCENE_MARGIN_FRACTION, max(4 * step, 5.0))
+        else:
+            lo, p50, hi = trimmed_range(hs, 0.0, margin_m)
         hmap = np.where(confident, heights[best], np.nan)
-        result = SweepResult(float(lo), float(hi), float(p50), float(confident.mean()), float(step), hmap, factor)
+        result = SweepResult(lo, hi, p50, float(confident.mean()), float(step), hmap, factor)
     return result
 
 

@@ -17,11 +17,13 @@ from georay.camera.rpc import RPCModel
 from georay.camera.views import View
 from georay.grid import Grid
 from georay.reconstruct.job import ReconstructJob
+from georay.reconstruct.matching import trimmed_range
 from georay.reconstruct.worker import WindowTask
 from georay.reconstruct.writer import blocks_touched
 
 BAND_PX = 2048  # reference pixels across a band of windows
 CELL_MARGIN = 3  # output cells added around the traced box of a window's rays
+WINDOW_MARGIN_FRACTION = 0.25  #: a window bracket's margin, a share of its trimmed span (was 0.15)
 
 
 @dataclass
@@ -100,9 +102,9 @@ def tile_starts(length: int, tile: int, overlap: int, stride: int) -> tuple[list
 def window_bracket(sweep, factor: int, window, bracket, min_pixels: int = 16) -> tuple[float, float]:
     """A window's own height bracket from the coarse sweep heights inside it.
 
-    The 2–98 % range of the confident sweep heights over the window (widened by a quarter
-    window for the rays that leave it), plus a margin of max(5 m, 15 % of the span, three sweep
-    steps), clipped to the scene bracket; the scene bracket where the sweep is not confident.
+    The trimmed range (:func:`georay.reconstruct.matching.trimmed_range`) of the confident sweep
+    heights over the window (widened by a quarter window for the rays that leave it), plus a margin
+    of max(5 m, :data:`WINDOW_MARGIN_FRACTION` of the span, three sweep steps), clipped to the scene bracket; the scene bracket where the sweep is not confident.
     Anchored to sweep heights only, so it shifts exactly with the vertical origin.
     """
     c0, r0, w, h = window
@@ -116,9 +118,8 @@ def window_bracket(sweep, factor: int, window, bracket, min_pixels: int = 16) ->
     hs = hs[np.isfinite(hs)]
     if hs.size < min_pixels:
         return bracket
-    p2, p98 = np.percentile(hs, [2, 98])
-    margin = max(5.0, 0.15 * (p98 - p2), 3 * sweep.step_m)
-    lo, hi = max(bracket[0], p2 - margin), min(bracket[1], p98 + margin)
+    lo, _, hi = trimmed_range(hs, WINDOW_MARGIN_FRACTION, max(5.0, 3 * sweep.step_m))
+    lo, hi = max(bracket[0], lo), min(bracket[1], hi)
     return (float(lo), float(hi)) if hi - lo > 1.0 else bracket
 
 
