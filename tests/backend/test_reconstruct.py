@@ -132,6 +132,14 @@ def test_window_bracket_is_local_and_shifts_with_the_vertical_origin():
         (slope[0] + 6.5, slope[1] + 6.5))
     empty = SweepResult(50.0, 200.0, 110.0, 0.9, 2.0, np.full((64, 64), np.nan), 2)
     assert window_bracket(empty, 4, (0, 0, 128, 128), (50.0, 200.0)) == (50.0, 200.0)
+    # a corner window the sweep hardly knows (its confident heights cover under half of the padded
+    # area, the rest unmatched or beyond the image): the scene bracket, not the few heights it has
+    corner = np.full((64, 64), np.nan)
+    corner[:8, :8] = 100.0
+    part = SweepResult(50.0, 200.0, 110.0, 0.9, 2.0, corner, 2)
+    assert window_bracket(part, 4, (0, 0, 64, 64), (50.0, 200.0)) == (50.0, 200.0)
+    corner[:12, :12] = 100.0  # more than half of the padded window's sweep pixels
+    assert window_bracket(part, 4, (0, 0, 64, 64), (50.0, 200.0)) == pytest.approx((94.0, 106.0))
 
 
 @pytest.mark.parametrize("length", [700, 760, 1460, 257, 256, 100, 4001])

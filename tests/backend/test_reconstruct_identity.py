@@ -18,7 +18,9 @@ change. History:
 - the height brackets keep the 0.5–99.5 % range of the sweep heights (was 2–98 %) with wider margins
   (a fifth of the span for the scene, a quarter for a window): the 2 % cut off towers' roofs and hills
   in a tile's corner (validation seeds 8000–8003: Abs. MAE L1 1.05 → 0.98, L2 2.07 → 1.59, L3 10.90 →
-  9.61 m); the grid is the same.
+  9.61 m); the grid is the same; then σ recalibrated for those brackets (σ' = √((1.68·σ)²), was
+  √((1.89·σ)² + 0.05²)), which changes only the σ sum (a window keeping the scene bracket where the
+  sweep knows under half its area changes none of this scene's windows).
 """
 
 import hashlib
@@ -32,7 +34,7 @@ from georay.synth import make_scene
 
 SHA256 = {
     "dsm": "b3b0e42ce4a13db2271ee06dfca2670a54ca2e974e9bd2f26a92fbd80c877770",
-    "sigma": "a8505cf656990562bb9b06d1a06e2391ff7eb4fabe07260f9edd44559730e3e9",
+    "sigma": "3bb075778a9e990feff52e2c2cc151a5b4f4c75e16c8fb88c1079f0f81d7f56e",
 }
 SHAPE = (280, 303)
 

@@ -24,6 +24,7 @@ from georay.reconstruct.writer import blocks_touched
 BAND_PX = 2048  # reference pixels across a band of windows
 CELL_MARGIN = 3  # output cells added around the traced box of a window's rays
 WINDOW_MARGIN_FRACTION = 0.25  #: a window bracket's margin, a share of its trimmed span (was 0.15)
+WINDOW_MIN_CONFIDENT = 0.5  #: share of a window's sweep pixels that must be confident for its own bracket
 
 
 @dataclass
@@ -103,20 +104,24 @@ def window_bracket(sweep, factor: int, window, bracket, min_pixels: int = 16) ->
     """A window's own height bracket from the coarse sweep heights inside it.
 
     The trimmed range (:func:`georay.reconstruct.matching.trimmed_range`) of the confident sweep
-    heights over the window (widened by a quarter window for the rays that leave it), plus a margin
-    of max(5 m, :data:`WINDOW_MARGIN_FRACTION` of the span, three sweep steps), clipped to the scene bracket; the scene bracket where the sweep is not confident.
-    Anchored to sweep heights only, so it shifts exactly with the vertical origin.
+    heights over the window (widened by a quarter window for the rays that leave it), plus a
+    margin of max(5 m, :data:`WINDOW_MARGIN_FRACTION` of the span, three sweep steps), clipped to
+    the scene bracket. Where the sweep knows too little of that area — fewer than
+    :data:`WINDOW_MIN_CONFIDENT` of its sweep pixels confident, counting the part beyond the swept
+    image, as at a tile's edge or corner — the window keeps the scene bracket: the heights it
+    does not know may lie anywhere in it. Anchored to sweep heights only, so it shifts exactly
+    with the vertical origin.
     """
     c0, r0, w, h = window
     scale = factor * sweep.factor  # full-image pixels per sweep pixel
     pad_c, pad_r = w / 4, h / 4
-    i0 = max(0, int((r0 - pad_r) // scale))
-    i1 = min(sweep.height_map.shape[0], int(np.ceil((r0 + h + pad_r) / scale)))
-    j0 = max(0, int((c0 - pad_c) // scale))
-    j1 = min(sweep.height_map.shape[1], int(np.ceil((c0 + w + pad_c) / scale)))
+    a0, a1 = int((r0 - pad_r) // scale), int(np.ceil((r0 + h + pad_r) / scale))
+    b0, b1 = int((c0 - pad_c) // scale), int(np.ceil((c0 + w + pad_c) / scale))
+    i0, i1 = max(0, a0), min(sweep.height_map.shape[0], a1)
+    j0, j1 = max(0, b0), min(sweep.height_map.shape[1], b1)
     hs = sweep.height_map[i0:i1, j0:j1]
     hs = hs[np.isfinite(hs)]
-    if hs.size < min_pixels:
+    if hs.size < max(min_pixels, WINDOW_MIN_CONFIDENT * (a1 - a0) * (b1 - b0)):
         return bracket
     lo, _, hi = trimmed_range(hs, WINDOW_MARGIN_FRACTION, max(5.0, 3 * sweep.step_m))
     lo, hi = max(bracket[0], lo), min(bracket[1], hi)
