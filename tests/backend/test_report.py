@@ -107,3 +107,17 @@ def test_error_scale_rule():
     assert report.error_range_m(np.r_[np.zeros(99), 400.0, np.nan]) == 1.0
     assert report.error_range_m(np.full(10, np.nan)) == 1.0
     assert report.error_range_m(np.linspace(-40, 40, 100)) == pytest.approx(40.0)
+
+
+def test_summary_names_the_regional_blunders_and_whether_sigma_flags_them():
+    base = {"threshold_m": 10.0, "min_cells": 100, "sigma": True, "regions": 2, "region_cells": 1234,
+            "unflagged_regions": 1, "unflagged_cells": 300}
+    m = metrics()
+    m["blunders"] = base
+    line = next(x for x in summary_sentences(m) if "region" in x)
+    assert line == ("2 regions of 100 pixels or more off by more than 10 m (1,234 pixels); in 1 area of 300 pixels σ "
+                    "is under a third of the error, so σ does not warn of them: look at the error map there.")
+    m["blunders"] = {**base, "unflagged_regions": 0, "unflagged_cells": 0}
+    assert "σ flags them" in " ".join(summary_sentences(m))
+    m["blunders"] = {**base, "regions": 0, "region_cells": 0, "unflagged_regions": 0}
+    assert "No region of 100 pixels or more off by more than 10 m." in summary_sentences(m)

@@ -88,7 +88,8 @@ def test_score_with_classes_and_water_mask_logs_the_field_figures(georay_provide
     assert field[2].startswith("Aligned: ")
     assert any(line.startswith("Worst slope bin by NMAD") for line in field)
     assert "Worst land-cover class by NMAD (aligned frame): " in "\n".join(field)  # ground and building are scored
-    assert field[-1] == "Water left out of every metric (Sat-NeRF protocol): 288 cells"
+    assert field[-2] == "Water left out of every metric (Sat-NeRF protocol): 288 cells"
+    assert field[-1] == "Regional blunders (error > 10 m, ≥ 100 cells): none"  # a constant 3 m error
 
 
 def test_score_against_laz_file(georay_provider, run_alg, dsm_pair, tmp_path):

@@ -304,3 +304,23 @@ def test_residual_table(qgis_app):
     assert cells == [["GCP1", "0.123", ""], ["GCP2", "-0.500", "0.700"]]
     assert format_table(columns, cells).splitlines() == ["GCP1: residual_m 0.123", "GCP2: residual_m -0.500, loo_m 0.700"]
     assert residual_rows({"mode": "scalar"}) == []
+
+
+def test_field_lines_say_the_regional_blunders_and_whether_sigma_flags_them(qgis_app):
+    import copy
+
+    from georay_qgis.algorithms.scoreagainstreference import field_lines
+
+    document = copy.deepcopy(FIELD_JSON)
+    blunders = {"threshold_m": 10.0, "min_cells": 100, "sigma": True, "regions": 2, "region_cells": 1234,
+                "unflagged_regions": 1, "unflagged_cells": 300}
+    document["metrics"]["blunders"] = blunders
+    assert field_lines(document)[-1] == (
+        "Regional blunders (error > 10 m, ≥ 100 cells): 2 (1234 cells); σ leaves 1 area(s) of 300 cells unflagged "
+        "(σ under a third of the error): look at the error layer there")
+    document["metrics"]["blunders"] = {**blunders, "unflagged_regions": 0}
+    assert field_lines(document)[-1].endswith("σ flags all of them (σ ≥ a third of the error)")
+    document["metrics"]["blunders"] = {**blunders, "regions": 0}
+    assert field_lines(document)[-1] == "Regional blunders (error > 10 m, ≥ 100 cells): none"
+    document["metrics"]["blunders"] = {**blunders, "sigma": False}
+    assert field_lines(document)[-1].endswith("no σ given to say whether it warns of them")

@@ -123,10 +123,27 @@ def summary_sentences(metrics: dict) -> list[str]:
     lines.append(_relief_sentence(metrics.get("rf_pct")))
     lines.append(_coverage_sentence(metrics.get("coverage_pct"), metric(metrics, ("counts", "omega_val"))))
     lines.append(sigma_sentence(metric(metrics, ("uncertainty", "abs", "interval_coverage_pct", "0.683"))))
+    if metrics.get("blunders"):
+        lines.append(blunder_sentence(metrics["blunders"]))
     if metric(metrics, ("water_mask", "applied")):
         lines.append(f"Water was left out of every figure ({metrics['water_mask']['excluded_cells']:,} pixels of the "
                      "class raster's water class, the Sat-NeRF protocol).")
     return lines
+
+
+def blunder_sentence(b: dict) -> str:
+    """The regional blunders in words (:func:`georay.evaluation.blunders.blunder_regions`'s block)."""
+    size = f"{b['min_cells']} pixels or more off by more than {b['threshold_m']:g} m"
+    if not b["regions"]:
+        return f"No region of {size}."
+    some = f"{b['regions']} region{'s' if b['regions'] > 1 else ''} of {size} ({b['region_cells']:,} pixels)"
+    if not b["sigma"]:
+        return f"{some}; no σ raster was scored to say whether σ warns of them."
+    if not b["unflagged_regions"]:
+        return f"{some}; σ flags them (at least a third of the error there)."
+    return (f"{some}; in {b['unflagged_regions']} area{'s' if b['unflagged_regions'] > 1 else ''} of "
+            f"{b['unflagged_cells']:,} pixels σ is under a third of the error, so σ does not warn of them: "
+            "look at the error map there.")
 
 
 def field_sentences(metrics: dict) -> list[str]:
