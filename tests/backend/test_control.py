@@ -309,3 +309,27 @@ def test_three_points_fit_a_plane_by_least_squares_and_say_nothing_is_left_to_ch
     five = control_dsm(dsm, write_geojson(tmp / "five.geojson", lon5, lat5, truth[r5, c5]), "h", tmp / "o5.tif",
                        mode="affine")
     assert five["fit"] == "robust" and five["loo_note"] is None and five["loo_rms_m"] < 1e-3
+
+
+def test_a_point_where_the_dsms_sigma_is_large_is_warned_of(scene):
+    """The σ raster Reconstruct writes beside a DSM (its GEORAY_SIGMA_FILE tag) is read at the points: a point
+    where σ is 3× the median and above 1 m is named in a warning and the report; the fit is unchanged."""
+    tmp, truth, x, y = scene
+    sigma = np.full(truth.shape, 0.5)
+    sigma[15:26, 25:36] = 12.0  # a blunder the network knew about
+    write_raster(tmp / "sig.tif", sigma)
+    dsm = write_raster(tmp / "dsm.tif", truth + 2.0, tags={"GEORAY_SIGMA_FILE": "sig.tif"})
+    lon, lat = utm_to_lonlat(np.array([x[20, 30], x[50, 50]]), np.array([y[20, 30], y[50, 50]]), EPSG)
+    path = tmp / "two.csv"
+    path.write_text("id,lon,lat,elev\n" + "".join(f"{n},{float(a)!r},{float(b)!r},{float(h)!r}\n" for n, a, b, h in
+                                                  zip("AB", lon, lat, [truth[20, 30], truth[50, 50]])))
+    warnings = []
+    report = control_dsm(dsm, str(path), "elev", str(tmp / "out.tif"),
+                         log=lambda m, level="info": warnings.append(m) if level == "warning" else None)
+    check = report["sigma_check"]
+    assert check["checked"] and check["uncertain"] == ["A"] and check["median_sigma_m"] == pytest.approx(0.5)
+    assert check["sigma_m"] == pytest.approx([12.0, 0.5])
+    assert any(m.startswith("control point A lies where the DSM's σ is 12.0 m (24× its median 0.50 m)") for m in warnings)
+    assert report["correction"]["coefficients"]["a_m"] == pytest.approx(-2.0, abs=1e-4)
+    untagged = write_raster(tmp / "plain.tif", truth + 2.0)
+    assert control_dsm(untagged, str(path), "elev", str(tmp / "out2.tif"))["sigma_check"] is None

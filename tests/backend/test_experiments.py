@@ -115,7 +115,11 @@ def test_gain_law_and_calibration_have_their_shapes(experiments):
         for series in ("sigma_mono", "sigma_mv", "sigma_ratio"):
             r = law[frame][series]
             assert len(r["bin_mean"]) == len(r["bin_centre"]) == 10 and sum(r["bin_count"]) == law["cells"]
-            assert -1 <= r["rho"] <= 1 and 0 < r["p_value"] <= 1 and r["n_perm"] == 200
+            if len(set(r["bin_centre"])) == 1:  # a constant σ (the untrained tiny model's σ_mono can be): no ρ
+                assert r["rho"] is None and r["p_value"] is None
+            else:
+                assert -1 <= r["rho"] <= 1 and 0 < r["p_value"] <= 1
+            assert r["n_perm"] == 200
     assert 0 <= law["diagnostics"]["fusion_weight_mean"] <= 1
     cal = result["pooled"]["calibration"]
     for frame in ("abs", "relief"):

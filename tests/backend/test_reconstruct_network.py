@@ -78,6 +78,7 @@ def test_network_reconstruct_and_its_equivariance(scene, tiny_model, tmp_path, c
     with rasterio.open(tmp_path / "a" / "dsm.tif") as ds:
         base = ds.read(1, masked=True)
         assert ds.tags()["GEORAY_MODEL"] == "georay:tiny.safetensors"
+        assert ds.tags()["GEORAY_SIGMA_FILE"] == "sigma.tif"  # Apply Control reads σ at its points from it
     with rasterio.open(tmp_path / "a" / "sigma.tif") as ds:
         assert float(ds.read(1, masked=True).min()) > 0
     assert base.count() > 0.5 * base.size

@@ -28,7 +28,8 @@ import json
 import numpy as np
 
 from georay.errors import BadInput
-from georay.evaluation.control_points import left_out_points, points_on_grid, read_points, sample_dsm
+from georay.evaluation.control_points import (companion_sigma, left_out_points, points_on_grid, read_points, sample_dsm,
+                                             uncertain_points)
 from georay.evaluation.crs import parse_crs, resolve_datum
 from georay.evaluation.reference import read_raster
 from georay.grid import Grid, crs_label
@@ -260,7 +261,10 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         fit: ``robust`` (blunders get zero weight, see :func:`fit_correction`) or ``least-squares``.
 
     Returns:
-        The report dict (mode, correction, per-point table, left-out points, RMS figures).
+        The report dict (mode, correction, per-point table, left-out points, RMS figures, and
+        ``sigma_check``: the DSM's σ at the points and those where it is large, from the σ raster
+        Reconstruct wrote beside the DSM, :func:`georay.evaluation.control_points.uncertain_points`;
+        None when there is none).
 
     Raises:
         BadInput: unusable files, no usable point, or a rank-deficient design; nothing is written.
@@ -287,6 +291,8 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     residual = d - correction(x, y)
     loo = leave_one_out(x, y, d, chosen, label, fit)
     ids = [points.ids[i] for i in np.nonzero(used)[0]]
+    sigma_path = companion_sigma(dsm_path, dsm.tags)
+    sigma_check = uncertain_points(sigma_path, dsm.grid, ids, x, y, d, log) if sigma_path else None
     weight = np.asarray(correction.weights) if correction.weights else np.ones(len(ids))
     table = _point_table(ids, x, y, h[used], values[used], d, residual, loo, weight, log)
     inlier = weight > 0
@@ -308,6 +314,7 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         "points": table,
         "left_out": left_out,
         "rejected": [row["id"] for row in table if row["rejected"]],
+        "sigma_check": sigma_check,
         "rms_before_m": float(np.sqrt(np.mean(d**2))),
         "rms_residual_m": float(np.sqrt(np.mean(residual[inlier] ** 2))),
         "loo_rms_m": float(np.sqrt(np.mean(np.square(loo_defined)))) if loo_defined else None,

@@ -290,3 +290,47 @@ def left_out_points(ids: list, px: np.ndarray, py: np.ndarray, status: list, log
     for p in left_out:
         log(f"control point {p['id']} left out: {p['reason']} ({p['x']:.2f}, {p['y']:.2f})", "warning")
     return left_out
+
+
+#: σ at a control point above this many times the DSM's median σ (and above UNCERTAIN_MIN_M) marks a
+#: point where the DSM itself may be wrong: its height difference is then the DSM's error, not the datum's.
+UNCERTAIN_FACTOR = 3.0
+UNCERTAIN_MIN_M = 1.0
+
+
+def companion_sigma(dsm_path, tags: dict):
+    """The σ raster Reconstruct wrote beside a DSM (named by its
+    :data:`georay.reconstruct.writer.SIGMA_FILE_TAG`), or None if absent."""
+    from georay.reconstruct.writer import SIGMA_FILE_TAG
+
+    name = (tags or {}).get(SIGMA_FILE_TAG)
+    path = Path(dsm_path).parent / Path(name).name if name else None
+    return path if path is not None and path.is_file() else None
+
+
+def uncertain_points(sigma_path, grid: Grid, ids: list, x: np.ndarray, y: np.ndarray, d: np.ndarray, log) -> dict:
+    """The DSM's σ at the used control points, and the points where it is large (each logged as a warning).
+
+    Returns:
+        JSON-ready: ``sigma`` (the file), ``checked`` (False when it is not on the DSM's grid),
+        ``median_sigma_m``, ``limit_m`` (:data:`UNCERTAIN_FACTOR` × the median, at least
+        :data:`UNCERTAIN_MIN_M`), ``sigma_m`` per point and ``uncertain`` (the ids above the limit).
+    """
+    from georay.evaluation.reference import read_raster
+
+    sigma = read_raster(sigma_path, "σ raster")
+    out = {"sigma": str(sigma_path), "checked": False}
+    if sigma.data.shape != (grid.height, grid.width) or sigma.grid.transform != grid.transform:
+        log(f"σ raster {sigma_path} is not on the DSM's grid: the control points' σ was not checked", "warning")
+        return out
+    values, _ = sample_dsm(sigma.data, grid, x, y)
+    median = float(np.nanmedian(sigma.data)) if np.isfinite(sigma.data).any() else float("nan")
+    limit = max(UNCERTAIN_FACTOR * median, UNCERTAIN_MIN_M)
+    uncertain = [i for i in range(len(ids)) if np.isfinite(values[i]) and values[i] > limit]
+    for i in uncertain:
+        times = f"{values[i] / median:.0f}× " if median > 0 else ""
+        log(f"control point {ids[i]} lies where the DSM's σ is {values[i]:.1f} m ({times}its "
+            f"median {median:.2f} m): the DSM may be wrong there, and its height difference {d[i]:+.2f} m would "
+            "move the DSM with it; check the point, or add points elsewhere", "warning")
+    return {**out, "checked": True, "median_sigma_m": median, "limit_m": limit,
+            "sigma_m": [float(v) if np.isfinite(v) else None for v in values], "uncertain": [ids[i] for i in uncertain]}

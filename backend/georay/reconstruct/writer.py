@@ -128,6 +128,10 @@ class BlockWriter:
                     self._flush(bi, bj)
 
 
+#: the tag naming the σ raster written beside the DSM (Apply Control reads σ at its points from it)
+SIGMA_FILE_TAG = "GEORAY_SIGMA_FILE"
+
+
 def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dict:
     """GeoTIFF tags of every output: model, views, datum, bracket, σ calibration, pointing, the job.
 
@@ -144,6 +148,7 @@ def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dic
         "GEORAY_CONTROL_K": "0", "GEORAY_BRACKET_M": f"{bracket[0]:.3f},{bracket[1]:.3f}",
         "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": estimator.sigma_scale, "datum_m": estimator.sigma_floor_m}),
         "GEORAY_POINTING": json.dumps(pointing), "GEORAY_JOB": json.dumps(asdict(job)), "UNITS": "metre",
+        SIGMA_FILE_TAG: Path(job.out_sigma).name,
         **job.extra_tags,
     }
 
