@@ -28,8 +28,14 @@ import json
 import numpy as np
 
 from georay.errors import BadInput
-from georay.evaluation.control_points import (companion_sigma, left_out_points, points_on_grid, read_points, sample_dsm,
-                                             uncertain_points)
+from georay.evaluation.control_points import (
+    companion_sigma,
+    left_out_points,
+    points_on_grid,
+    read_points,
+    sample_dsm,
+    uncertain_points,
+)
 from georay.evaluation.crs import parse_crs, resolve_datum
 from georay.evaluation.reference import read_raster
 from georay.grid import Grid, crs_label
