@@ -267,10 +267,8 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
         fit: ``robust`` (blunders get zero weight, see :func:`fit_correction`) or ``least-squares``.
 
     Returns:
-        The report dict (mode, correction, per-point table, left-out points, RMS figures, and
-        ``sigma_check``: the DSM's σ at the points and those where it is large, from the σ raster
-        Reconstruct wrote beside the DSM, :func:`georay.evaluation.control_points.uncertain_points`;
-        None when there is none).
+        The report dict (mode, correction, per-point table, left-out points, RMS figures, ``sigma_check``:
+        :func:`georay.evaluation.control_points.uncertain_points` or None without a σ beside the DSM).
 
     Raises:
         BadInput: unusable files, no usable point, or a rank-deficient design; nothing is written.
@@ -297,22 +295,17 @@ def control_dsm(dsm_path, gcps_path, height_field: str, out_path, mode: str = "a
     residual = d - correction(x, y)
     loo = leave_one_out(x, y, d, chosen, label, fit)
     ids = [points.ids[i] for i in np.nonzero(used)[0]]
-    sigma_path = companion_sigma(dsm_path, dsm.tags)
-    sigma_check = uncertain_points(sigma_path, dsm.grid, ids, x, y, d, log) if sigma_path else None
+    sigma_check = uncertain_points(sigma, dsm.grid, ids, x, y, d, log) if (sigma := companion_sigma(dsm_path, dsm.tags)) else None
     weight = np.asarray(correction.weights) if correction.weights else np.ones(len(ids))
     table = _point_table(ids, x, y, h[used], values[used], d, residual, loo, weight, log)
     inlier = weight > 0
     loo_defined = [v for v in loo if v is not None]
     checks = _fit_checks(correction, fit, len(x), loo_defined, log)
     report = {
-        "dsm": str(dsm_path),
-        "gcps": str(gcps_path),
-        "height_field": height_field,
+        "dsm": str(dsm_path), "gcps": str(gcps_path), "height_field": height_field,
         "gcps_crs": crs_label(parse_crs(points.crs, "CRS of the control points")),
         "vertical_datum": {"dsm": dsm_datum, "dsm_source": datum_source, "gcps": src_datum},
-        "mode_requested": mode,
-        "mode": chosen,
-        "mode_reason": why,
+        "mode_requested": mode, "mode": chosen, "mode_reason": why,
         "correction": correction.to_dict(),
         "k": int(used.sum()),
         "fit_requested": fit,
