@@ -40,18 +40,17 @@ def log(message: str) -> None:
 
 def tile_figures(rec: Path, tile: Path) -> dict:
     """Per stratum: cells and each run's Abs. MAE (m) on one tile; ``N = 2`` from the drop-view runs."""
-    from georay.evaluation.experiments_runs import on_grid, read_dsm
+    from georay.evaluation.experiments_runs import on_grid
     from georay.evaluation.land_cover import read_cover
-    from georay.evaluation.score import score_files
+    from georay.evaluation.reference import read_scoring_inputs
     from georay.evaluation.view_strata import tile_strata
 
     normal = rec / "normal" / "dsm.tif"
-    scored, _, grid = score_files(normal, tile / "truth_eval.tif", k=0)
-    h = read_dsm(normal)[0]
-    truth = h - scored.error  # NaN where either is missing
+    inputs = read_scoring_inputs(normal, tile / "truth_eval.tif")  # the truth on the DSM's grid
+    grid, h = inputs.dsm.grid, inputs.dsm.data
+    truth = np.where(np.isfinite(h), inputs.reference, np.nan)  # the cells both have
     cover, _ = read_cover(tile / "truth_classes.tif", grid)
-    t = grid.transform
-    strata = tile_strata(tile, truth, (t.c, t.f, t.a), grid.epsg, cover)
+    strata = tile_strata(tile, truth, grid, cover)
     heights = {run: h if run == "normal" else on_grid(normal, rec / run / "dsm.tif") for run in RUNS
                if (rec / run / "dsm.tif").is_file()}
     out = {}

@@ -14,6 +14,7 @@ import numpy as np
 
 from georay.camera.geodesy import lonlat_to_utm, utm_epsg
 from georay.evaluation.view_strata import tile_strata, views_seeing
+from georay.grid import Grid
 from georay.synth.tile_writers import write_truth_view, write_view
 
 from .model_scenes import GROUND_H_M, cameras
@@ -25,7 +26,7 @@ def _tile(tmp_path, texture_rows: int = 0):
     rpcs, (lon, lat) = cameras(SIZE)
     epsg = utm_epsg(lon, lat)
     x, y = (float(v) for v in lonlat_to_utm(lon, lat, epsg))
-    origin = (np.floor(x) - CELLS / 2, np.floor(y) + CELLS / 2, 1.0)
+    grid = Grid.north_up(epsg, np.floor(x) - CELLS / 2, np.floor(y) + CELLS / 2, 1.0, CELLS, CELLS)
     views = []
     rng = np.random.default_rng(0)
     for i, rpc in enumerate(rpcs):
@@ -39,33 +40,33 @@ def _tile(tmp_path, texture_rows: int = 0):
         views.append({"truth": f"truth_view_{i}.tif", "rpc_unbiased": rpc.to_dict()})
     scene = {"gsd_m": 0.5, "datum_offset_m": {"total": 0.0}, "views": views}
     (tmp_path / "scene.json").write_text(json.dumps(scene))
-    return rpcs, origin, epsg
+    return rpcs, grid
 
 
 def test_a_cell_hidden_in_one_view_is_seen_by_two(tmp_path):
-    rpcs, origin, epsg = _tile(tmp_path)
+    rpcs, grid = _tile(tmp_path)
     truth = np.full((CELLS, CELLS), GROUND_H_M)
-    seen, (col, row) = views_seeing(tmp_path, truth, origin, epsg)
+    seen, (col, row) = views_seeing(tmp_path, truth, grid)
     in_block = (row >= 50) & (row < 70) & (col >= 40) & (col < 60)
     assert 0 < in_block.sum() < truth.size  # the block hides some cells, not all
     np.testing.assert_array_equal(seen[0], ~in_block)
     assert seen[1].all() and seen[2].all()
-    strata = tile_strata(tmp_path, truth, origin, epsg)
+    strata = tile_strata(tmp_path, truth, grid)
     np.testing.assert_array_equal(strata["two_views"], in_block)
     np.testing.assert_array_equal(strata["all_views"], ~in_block)
     assert not strata["one_view"].any() and not strata["water"].any()
 
 
 def test_edge_strip_low_texture_and_cells_without_truth(tmp_path):
-    rpcs, origin, epsg = _tile(tmp_path, texture_rows=SIZE // 2)
+    rpcs, grid = _tile(tmp_path, texture_rows=SIZE // 2)
     truth = np.full((CELLS, CELLS), np.nan)
     truth[2:28, 3:27] = GROUND_H_M  # 26 × 24 valid cells of 1 m
-    strata = tile_strata(tmp_path, truth, origin, epsg)
+    strata = tile_strata(tmp_path, truth, grid)
     assert strata["all"].sum() == 26 * 24
     assert strata["edge_strip"].sum() == 26 * 24 - 6 * 4  # ten rings of 1 m cells inside the edge
     low = strata["low_texture"]
     assert not (low & ~strata["all"]).any()
-    _, (col, row) = views_seeing(tmp_path, truth, origin, epsg)
+    _, (col, row) = views_seeing(tmp_path, truth, grid)
     flat = strata["all"] & (row < SIZE // 2 - 4)  # patches wholly inside the featureless band: contrast 0
     assert flat.sum() > 0.1 * strata["all"].sum()  # more than a tenth of the cells: all of them, ties included
     assert (low == (flat | (low & (row < SIZE // 2 + 4)))).all() and flat[low].sum() == flat.sum()

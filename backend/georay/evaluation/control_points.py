@@ -320,7 +320,7 @@ def uncertain_points(sigma_path, grid: Grid, ids: list, x: np.ndarray, y: np.nda
 
     sigma = read_raster(sigma_path, "σ raster")
     out = {"sigma": str(sigma_path), "checked": False}
-    if sigma.data.shape != (grid.height, grid.width) or sigma.grid.transform != grid.transform:
+    if not sigma.grid.same_as(grid):
         log(f"σ raster {sigma_path} is not on the DSM's grid: the control points' σ was not checked", "warning")
         return out
     values, _ = sample_dsm(sigma.data, grid, x, y)

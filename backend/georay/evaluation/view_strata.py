@@ -43,15 +43,6 @@ def _read_plain(path: Path) -> np.ndarray:
     return np.where(a <= -9998.0, np.nan, a)
 
 
-def _cell_lonlat(shape, origin, epsg: int):
-    """(lon, lat) of every cell centre of a north-up grid (west, north, cell m)."""
-    from georay.camera.geodesy import utm_to_lonlat
-
-    west, north, cell = origin
-    cols, rows = np.meshgrid(np.arange(shape[1]) + 0.5, np.arange(shape[0]) + 0.5)
-    return utm_to_lonlat(west + cols * cell, north - rows * cell, epsg)
-
-
 def _sample_nearest(image: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
     """``image`` at GDAL pixel coordinates (centre at +0.5), NaN outside."""
     i, j = np.floor(row).astype(np.int64), np.floor(col).astype(np.int64)
@@ -61,19 +52,20 @@ def _sample_nearest(image: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.n
     return out
 
 
-def views_seeing(tile: Path, truth: np.ndarray, origin, epsg: int, tol_m: float | None = None):
+def views_seeing(tile: Path, truth: np.ndarray, grid, tol_m: float | None = None):
     """Per view, which cells' truth points it sees ([n_views, H, W] bool), and each cell's (col, row) in view 0.
 
     Args:
-        tile: the synthetic tile's folder; truth: [H, W] truth-frame heights H* on the grid (NaN: none).
-        origin: the grid's (west, north, cell size) m; epsg: its UTM zone.
+        tile: the synthetic tile's folder; truth: [H, W] truth-frame heights H* on ``grid`` (NaN: none).
+        grid: the DSM's north-up UTM :class:`georay.grid.Grid`.
         tol_m: the visibility tolerance (module docstring), default 1 m + 2 GSD.
     """
+    from georay.camera.geodesy import utm_to_lonlat
     from georay.camera.rpc import RPCModel
 
     scene = json.loads((Path(tile) / "scene.json").read_text())
     tol = 1.0 + 2.0 * float(scene["gsd_m"]) if tol_m is None else tol_m
-    lon, lat = _cell_lonlat(truth.shape, origin, epsg)
+    lon, lat = utm_to_lonlat(*grid.centres(), grid.epsg)
     ok = np.isfinite(truth)
     h = np.where(ok, truth, 0.0)
     seen, ref_px = [], None
@@ -109,18 +101,18 @@ def _low_texture(tile: Path, ref_px, valid: np.ndarray) -> np.ndarray:
     return ok & (at_cell <= np.quantile(at_cell[ok], LOW_TEXTURE_SHARE))
 
 
-def tile_strata(tile, truth: np.ndarray, origin, epsg: int, cover: np.ndarray | None = None,
+def tile_strata(tile, truth: np.ndarray, grid, cover: np.ndarray | None = None,
                 edge_m: float = EDGE_M) -> dict[str, np.ndarray]:
     """The strata of the module docstring as [H, W] bool masks of the truth's valid cells.
 
     Args:
-        tile: the tile's folder; truth, origin, epsg: as :func:`views_seeing`.
+        tile: the tile's folder; truth, grid: as :func:`views_seeing`.
         cover: [H, W] cover groups on the grid (:func:`georay.evaluation.land_cover.read_cover`) or None.
     """
     from georay.evaluation.land_cover import WATER
 
     valid = np.isfinite(truth)
-    seen, ref_px = views_seeing(Path(tile), truth, origin, epsg)
+    seen, ref_px = views_seeing(Path(tile), truth, grid)
     n_seen = seen.sum(axis=0)
     n_views = seen.shape[0]
     out = {"all": valid, "all_views": valid & (n_seen == n_views),
@@ -128,5 +120,5 @@ def tile_strata(tile, truth: np.ndarray, origin, epsg: int, cover: np.ndarray | 
            "one_view": valid & (n_seen <= 1),
            "water": valid & (cover == WATER) if cover is not None else np.zeros_like(valid),
            "low_texture": _low_texture(Path(tile), ref_px, valid),
-           "edge_strip": _edge_strip(valid, origin[2], edge_m)}
+           "edge_strip": _edge_strip(valid, grid.resolution_m, edge_m)}
     return out

@@ -128,10 +128,6 @@ class BlockWriter:
                     self._flush(bi, bj)
 
 
-#: the tag naming the σ raster written beside the DSM (Apply Control reads σ at its points from it)
-SIGMA_FILE_TAG = "GEORAY_SIGMA_FILE"
-
-
 def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dict:
     """GeoTIFF tags of every output: model, views, datum, bracket, σ calibration, pointing, the job.
 
@@ -148,7 +144,6 @@ def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dic
         "GEORAY_CONTROL_K": "0", "GEORAY_BRACKET_M": f"{bracket[0]:.3f},{bracket[1]:.3f}",
         "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": estimator.sigma_scale, "datum_m": estimator.sigma_floor_m}),
         "GEORAY_POINTING": json.dumps(pointing), "GEORAY_JOB": json.dumps(asdict(job)), "UNITS": "metre",
-        SIGMA_FILE_TAG: Path(job.out_sigma).name,
         **job.extra_tags,
     }
 
@@ -156,6 +151,8 @@ def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dic
 #: what each output is: GEORAY_PRODUCT tag, band description
 PRODUCTS = (("DSM", "height"), ("SIGMA", "sigma"), ("NEXT_VIEW_GAIN", "next_view_gain"))
 NEXT_VIEW_MEANING = "expected reduction of sigma (m) if one more view like the present ones were added"
+#: the DSM's tag naming the σ raster written beside it (Apply Control reads σ at its points from it)
+SIGMA_FILE_TAG = "GEORAY_SIGMA_FILE"
 
 
 @contextlib.contextmanager
@@ -163,8 +160,8 @@ def output_rasters(out_dsm: str, out_sigma: str, grid: Grid, tags: dict, out_nex
     """Yield the DSM, σ and next-view gain datasets open for writing under temporary names.
 
     The gain's dataset is None when ``out_next_view`` is None. On success every dataset gets
-    ``tags``, its band name and unit and overviews, and is renamed to its path; on failure no
-    path is touched.
+    ``tags``, its band name and unit and overviews (the DSM also the name of its σ file,
+    :data:`SIGMA_FILE_TAG`), and is renamed to its path; on failure no path is touched.
     """
     import rasterio
 
@@ -178,7 +175,8 @@ def output_rasters(out_dsm: str, out_sigma: str, grid: Grid, tags: dict, out_nex
                     for p in paths]
         yield datasets[0], datasets[1], datasets[2] if out_next_view is not None else None
         for ds, (product, name) in zip(datasets, PRODUCTS):
-            extra = {"GEORAY_NEXT_VIEW": NEXT_VIEW_MEANING} if product == "NEXT_VIEW_GAIN" else {}
+            extra = {"GEORAY_NEXT_VIEW": NEXT_VIEW_MEANING} if product == "NEXT_VIEW_GAIN" else \
+                {SIGMA_FILE_TAG: Path(out_sigma).name} if product == "DSM" else {}
             ds.update_tags(**{k: str(v) for k, v in tags.items()}, GEORAY_PRODUCT=product, **extra)
             ds.set_band_description(1, name)
             ds.set_band_unit(1, "metre")
