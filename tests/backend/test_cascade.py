@@ -13,7 +13,13 @@ import torch
 from georay.camera.windows import source_window
 from georay.model import GeoRayModel, ModelConfig
 from georay.model.batch import make_batch, per_ray
-from georay.model.cascade import coarse_level, max_disparity_rate, refinement_step, stage_levels
+from georay.model.cascade import (
+    coarse_level,
+    max_disparity_rate,
+    refinement_step,
+    stage_levels,
+    unreached_variance_m2,
+)
 from georay.model.config import CascadeConfig
 from georay.model.rays import Bracket, Window, compute_ray_geometry
 from georay.training.tiles import crop
@@ -126,6 +132,36 @@ def test_cascade_output_does_not_depend_on_the_order_of_the_source_views(model, 
     a = infer(model, scene, bracket, order=(1, 2))
     b = infer(model, scene, bracket, order=(2, 1))
     assert np.abs(a["height_m"] - b["height_m"]).max() < 1e-3
+
+
+def test_the_unreached_variance_is_the_mean_square_beyond_reach():
+    # hand-computed: R = 0 keeps all of E[X²] = σ²; σ = 1, R = 1: 2·(2·Φ(−1) − φ(1)) = 2·(0.3173105 − 0.2419707) = 0.1506796
+    assert unreached_variance_m2(np.array([2.0]), 0.0)[0] == pytest.approx(4.0)
+    assert unreached_variance_m2(np.array([1.0]), 1.0)[0] == pytest.approx(0.1506796, abs=1e-7)
+    # and by sampling: σ = 3 m, R = 4 m
+    x = np.random.default_rng(0).normal(0.0, 3.0, 2_000_000)
+    assert unreached_variance_m2(np.array([3.0]), 4.0)[0] == pytest.approx(np.mean(np.maximum(np.abs(x) - 4.0, 0) ** 2),
+                                                                         rel=0.01)
+    # nothing beyond reach: a sure stage, or none
+    assert np.array_equal(unreached_variance_m2(np.array([0.0, np.nan, 0.1]), 16.0), [0.0, 0.0, 0.0])
+
+
+def test_what_the_refinements_cannot_reach_stays_in_sigma_and_nothing_else_changes(model, scene):
+    bracket = Bracket(2100.0, 2500.0)
+    a = infer(model, scene, bracket)
+    assert not np.any(a["sigma_unreached_m"])  # γ = 0: not counted, σ as the last stage gave it
+    reach = dataclasses.replace(model.cfg.cascade, reach_sigma_factor=3.0)
+    wide = GeoRayModel(dataclasses.replace(model.cfg, cascade=reach)).eval()
+    wide.load_state_dict(model.state_dict())
+    b = infer(wide, scene, bracket)
+    assert np.array_equal(a["height_m"], b["height_m"])  # the heights are the search's, untouched
+    u = b["sigma_unreached_m"]
+    assert u.max() > 0 and np.allclose(b["sigma_m"], np.hypot(a["sigma_m"], u), rtol=1e-6)
+    assert np.all(u[~b["valid"]] == 0)  # no multi-view stream, nothing of it to reach (w = 0)
+    # and it is shift-invariant like every σ of the search
+    delta = 7.3
+    c = infer(wide, scene, bracket.shifted(delta), rpcs=[r.shifted_height(delta) for r in scene["rpcs"]])
+    assert np.array_equal(b["sigma_m"], c["sigma_m"])
 
 
 def test_an_old_model_keeps_its_one_pass(scene):

@@ -20,7 +20,11 @@ change. History:
   in a tile's corner (validation seeds 8000–8003: Abs. MAE L1 1.05 → 0.98, L2 2.07 → 1.59, L3 10.90 →
   9.61 m); the grid is the same; then σ recalibrated for those brackets (σ' = √((1.68·σ)²), was
   √((1.89·σ)² + 0.05²)), which changes only the σ sum (a window keeping the scene bracket where the
-  sweep knows under half its area changes none of this scene's windows).
+  sweep knows under half its area changes none of this scene's windows);
+- σ keeps what the cascade's refinements cannot reach (``reach_sigma_factor`` 2.5, chosen on the
+  validation tiles 8000–8003: the coarse stage's error beyond a refinement's ± K·step/2, as
+  N(0, (2.5·σ_mv)²)), and σ recalibrated for it (σ' = √((1.33·σ)² + 0.2²)): only the σ sum changes,
+  the DSM's is the same.
 """
 
 import hashlib
@@ -34,7 +38,7 @@ from georay.synth import make_scene
 
 SHA256 = {
     "dsm": "b3b0e42ce4a13db2271ee06dfca2670a54ca2e974e9bd2f26a92fbd80c877770",
-    "sigma": "3bb075778a9e990feff52e2c2cc151a5b4f4c75e16c8fb88c1079f0f81d7f56e",
+    "sigma": "0ba5108faee02ad49b55639ff7a30f147dfa56da5de8868bf0eee69dc4147da4",
 }
 SHAPE = (280, 303)
 

@@ -12,6 +12,13 @@ hypotheses per ray at every stage.
 - **Refinement stages** at f/2, …, 1 (at least one, at full resolution): each ray gets K
   hypotheses ``fine_spacing_px`` apart at that level (f_j/ρ_max metres; never coarser than
   half the previous stage's step), centred on the previous stage's height, upsampled.
+- **What a refinement cannot reach stays in σ.** A refinement searches ±K·step/2 around the
+  previous stage's height, so its σ holds only if that height was within reach. With the previous
+  stage's error taken as N(0, (γ·σ_mv)²) (γ = ``reach_sigma_factor``), the expected square of the
+  part beyond reach, E[(|X| − R)₊²], summed over the refinements where the multi-view stream is
+  used, is what the fused height carries w times (w of Eq. fusion): (w·σ_unreached)² is added to
+  the variance of the final σ. A coarse stage unsure of a steep corner or a border strip leaves a
+  large σ there even when the fine stage is sharp about its narrow range.
 
 Exactness: every hypothesis is the bracket centre plus a relative offset that depends only on
 the images and the shift-invariant geometry, so a shift δ of the vertical origin moves the
@@ -86,6 +93,21 @@ def level_view(rpc: RPCModel, window: Window, f: int) -> tuple[RPCModel, Window]
     return rpc, Window(0, 0, window.width // f, window.height // f)
 
 
+def unreached_variance_m2(sigma_m: np.ndarray, reach_m: float) -> np.ndarray:
+    """E[(|X| − R)₊²] (m²) for X ~ N(0, σ²), R = ``reach_m``: the mean square of an error beyond ±R.
+
+    ``2·((σ² + R²)·Φ(−R/σ) − R·σ·φ(R/σ))``; 0 where σ is 0 (or not finite).
+    """
+    from scipy.special import ndtr
+
+    sigma = np.asarray(sigma_m, np.float64)
+    ok = np.isfinite(sigma) & (sigma > 0)
+    s = np.where(ok, sigma, 1.0)
+    t = reach_m / s
+    v = 2.0 * ((s * s + reach_m * reach_m) * ndtr(-t) - reach_m * s * np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi))
+    return np.where(ok, np.maximum(v, 0.0), 0.0)
+
+
 def upsample_to(h_rel: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Relative heights [ho, wo] → ``shape`` by bilinear interpolation between pixel centres
     (``align_corners=False``), float64. The previous stage's output grid and the next one
@@ -112,13 +134,15 @@ def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: W
         bracket: the window's bracket.
 
     Returns:
-        (the last stage's outputs, as ``run_stage`` gives them; a record of every stage:
-        level, step (m), K, output shape).
+        (the last stage's outputs, as ``run_stage`` gives them, with ``sigma_m`` holding what
+        the refinements could not reach and that part alone, w·σ_unreached, in
+        ``sigma_unreached_m``; a record
+        of every stage: level, step (m), K, output shape).
     """
     cfg, k, stride = model.cfg.cascade, model.num_hypotheses, model.stride
     rho = max_disparity_rate(ref_rpc, src_rpcs, ref_window, bracket.centre_m)
     f = coarse_level(rho, bracket.hi_m - bracket.lo_m, k, min(ref_window.width, ref_window.height), cfg, stride)
-    record, out, step, centre = [], None, bracket.step_m(k), None
+    record, out, step, centre, unreached = [], None, bracket.step_m(k), None, None
     for j, level in enumerate(stage_levels(f)):
         ref_l, ref_w = level_view(ref_rpc, ref_window, level)
         srcs = [level_view(r, w, level) for r, w in zip(src_rpcs, src_windows)]
@@ -128,12 +152,30 @@ def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: W
             step = refinement_step(level, rho, step, cfg)
             ho, wo = ref_w.height // stride, ref_w.width // stride
             centre = upsample_to(out["h_mv_rel_m"], (ho, wo))  # the previous stage's RPC-frame height
+            unreached = unreached_after(out, unreached, (ho, wo), cfg.reach_sigma_factor, 0.5 * k * step)
         out = model.run_stage(reduce(ref_image, level), imgs, ref_l, [s[0] for s in srcs], ref_w,
                               [s[1] for s in srcs], src_sizes, bracket, fusion, datum, device,
                               ray_centre_m=centre, ray_step_m=step if j > 0 else None)
         record.append({"level": level, "step_m": float(step), "hypotheses": k,
                        "shape": list(out["height_rel_m"].shape)})
+    # the fused height carries w times the multi-view error the refinements could not reach
+    unreached_m = np.zeros(out["sigma_m"].shape) if unreached is None else np.sqrt(unreached)
+    out["sigma_unreached_m"] = (out["fusion_weight"] * unreached_m).astype(out["sigma_m"].dtype)
+    out["sigma_m"] = np.hypot(out["sigma_m"], out["sigma_unreached_m"])
     # the last stage's rays are full-image pixels
     out["cols"] = out["cols"] + ref_window.col0
     out["rows"] = out["rows"] + ref_window.row0
     return out, record
+
+
+def unreached_after(prev: dict, unreached, shape, factor: float, reach_m: float) -> np.ndarray:
+    """Variance (m², on the next stage's grid ``shape``) that the refinements up to the next one cannot reach.
+
+    ``unreached`` (the earlier refinements', on the previous grid, or None) plus, where the
+    previous stage used its multi-view stream, :func:`unreached_variance_m2` of γ·σ_mv beyond ±``reach_m``.
+    """
+    var = np.zeros(prev["sigma_mv_m"].shape) if unreached is None else unreached
+    if factor > 0:
+        sigma = np.where(prev["valid"], factor * prev["sigma_mv_m"].astype(np.float64), 0.0)
+        var = var + unreached_variance_m2(sigma, reach_m)
+    return upsample_to(var, shape)

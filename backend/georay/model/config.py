@@ -78,12 +78,17 @@ class CascadeConfig:
         coarse_spacing_px: largest hypothesis spacing of the coarse stage, px of its level.
         fine_spacing_px: hypothesis spacing of a refinement stage, px of its level.
         min_level_px: smallest window side (px) a pyramid level may have; caps f.
+        reach_sigma_factor: γ of the σ a refinement cannot reach (:func:`georay.model.cascade.
+            unreached_variance_m2`): the previous stage's error is taken as N(0, (γ·σ_mv)²), and
+            the part of it beyond the refinement's ± K·step/2 stays in σ. 0 = not counted (a
+            refinement's σ alone, which holds only if the previous stage was right).
     """
 
     enabled: bool = False
     coarse_spacing_px: float = 1.5
     fine_spacing_px: float = 1.0
     min_level_px: int = 32
+    reach_sigma_factor: float = 0.0
 
 
 @dataclass
@@ -154,6 +159,8 @@ class ModelConfig:
         c = self.cascade
         if not (c.coarse_spacing_px > 0 and c.fine_spacing_px > 0 and c.min_level_px >= 8):
             raise BadInput("model.cascade: spacings must be positive and min_level_px at least 8")
+        if not c.reach_sigma_factor >= 0:
+            raise BadInput(f"model.cascade.reach_sigma_factor must be 0 or more, not {c.reach_sigma_factor}")
         parse_fusion(self.fusion)
         if self.datum not in DATUM_MODES:
             raise BadInput(f"datum mode must be one of {DATUM_MODES}, not {self.datum!r}")

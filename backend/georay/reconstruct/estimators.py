@@ -60,6 +60,8 @@ class NetworkEstimator:
         if self.fusion not in (None, "learned"):
             raise ValueError(f"the next-view gain needs the model's own fusion, not {self.fusion!r}")
         sigma_next = sigma_with_one_more_view(*network_streams(out, len(src_imgs)))
+        # what the cascade's refinements could not reach stays with one more view (as today's σ holds it)
+        sigma_next = np.hypot(sigma_next, out.get("sigma_unreached_m", 0.0))
         return height, sigma, next_view_gain_m(out["sigma_m"], sigma_next, self.sigma_scale, self.sigma_floor_m)
 
 
