@@ -1,5 +1,6 @@
-"""Shared paths for backend tests: the real data in ../shared/data."""
+"""Shared paths for backend tests: the real data in ../shared/data; benchmark scripts loaded as modules."""
 
+import importlib.util
 import warnings
 from pathlib import Path
 
@@ -14,3 +15,11 @@ try:
     warnings.filterwarnings("ignore", category=NotGeoreferencedWarning)
 except ImportError:  # pragma: no cover
     pass
+
+
+def benchmark_script(name: str):
+    """``benchmarks/<name>.py`` loaded as a module (the scripts are not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

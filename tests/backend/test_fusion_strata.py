@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
 
-from .conftest import ROOT
+from .conftest import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def fusion_strata():
-    spec = importlib.util.spec_from_file_location("fusion_strata", ROOT / "benchmarks" / "fusion_strata.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("fusion_strata")
 
 
 def test_gain_is_the_mean_of_per_tile_gains_and_two_views_a_ratio(fusion_strata):

@@ -9,7 +9,6 @@ cell-weighted pool would give 2.0 m, not 2.5 m, for GeoRay's buildings.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import numpy as np
@@ -18,7 +17,7 @@ from rasterio.transform import from_origin
 
 from georay.io import write_geotiff
 
-from .conftest import ROOT
+from .conftest import benchmark_script
 
 GROUND, BUILDING, WATER = 2, 6, 9  # DFC2019 codes (the classes' default convention)
 #: tile → (side px, building rows, water cells (rows, cols) or None)
@@ -30,10 +29,7 @@ ERRORS = {"GeoRay": {"L1_9000": {BUILDING: 1.0, GROUND: 0.0}, "L1_9001": {BUILDI
 
 
 def _load_script():
-    spec = importlib.util.spec_from_file_location("stratified_tables", ROOT / "benchmarks" / "stratified_tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("stratified_tables")
 
 
 def _write(path, data, nodata=-9999.0):
