@@ -1,11 +1,11 @@
 """Choosing γ of the σ a refinement cannot reach (``cascade.reach_sigma_factor``) on validation tiles (issues 15, 16).
 
 ``collect`` reconstructs each tile with the model, keeping per window every cascade stage's σ_mv
-(upsampled to the last stage's grid), each stage's hypothesis step, the fused σ before the reach
+and multi-view mask on its own grid, each stage's hypothesis step, the fused σ before the reach
 term, the fusion weight and the error against the tile's first-surface truth of view 0
 (``truth_view_0.tif``); one ``.npz`` per window in ``--out``. ``choose`` then applies, for every γ
-asked, σ² + w²·Σ_j E[(|X| − R_j)₊²] with X ~ N(0, (γ·σ_mv,j−1)²) and R_j = K·step_j/2
-(:func:`georay.model.cascade.unreached_variance_m2`), fits the calibration as ``georay calibrate``
+asked, the cascade's own rule (:func:`georay.model.cascade.unreached_after` stage by stage, then
+:func:`georay.model.cascade.with_unreached`), fits the calibration as ``georay calibrate``
 does (:func:`georay.evaluation.calibration.fit_scale_and_floor` on 4 000 sampled pixels a tile),
 and prints per tier the coverage at 68.3 / 95 %, the worst tier's distance from nominal (the
 criterion: smallest wins), the share of cells with |e| > 10 m that σ flags (σ ≥ |e|/3) and the
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from georay.model.cascade import unreached_variance_m2, upsample_to
+from georay.model.cascade import unreached_after, with_unreached
 from georay.synth.tiers import HELD_OUT_SEED
 
 LEVELS = (0.683, 0.95)
@@ -61,12 +61,11 @@ def collect(out: Path, tiles: list[Path]) -> None:
         truth = state["truth"]
         r = np.clip(np.round(o["rows"]).astype(int), 0, truth.shape[0] - 1)
         c = np.clip(np.round(o["cols"]).astype(int), 0, truth.shape[1] - 1)
-        shape = o["height_m"].shape
         sigma = np.sqrt(np.maximum(o["sigma_m"].astype(float) ** 2 - o["sigma_unreached_m"].astype(float) ** 2, 0))
         d = {"e": o["height_m"] - truth[r, c], "sigma": sigma, "valid": o["valid"], "w": o["fusion_weight"],
              "steps": np.array([np.nan if s is None else s for _, s in stages]), "K": self.model.num_hypotheses}
         for j, (st, _) in enumerate(stages):
-            d[f"smv{j}"] = upsample_to(st["sigma_mv_m"].astype(float), shape)
+            d[f"smv{j}"], d[f"mv{j}"] = st["sigma_mv_m"], st["valid"]
         np.savez_compressed(out / f"{state['name']}_{ref_window[0]}_{ref_window[1]}.npz", **d)
         return plain(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view)
 
@@ -88,21 +87,26 @@ def collect(out: Path, tiles: list[Path]) -> None:
 
 
 def sigma_with_reach(window: dict, gamma: float) -> np.ndarray:
-    """The window's σ with the reach term for γ (the cascade's rule, from the saved stage σs)."""
-    sigma = window["sigma"].astype(float)
-    k, steps, extra = int(window["K"]), window["steps"], np.zeros_like(sigma)
+    """The window's σ with the reach term for γ: the cascade's rule on the saved stages."""
+    sigma, k, steps, unreached = window["sigma"], int(window["K"]), window["steps"], None
     for j in range(1, len(steps)):
-        extra += unreached_variance_m2(gamma * window[f"smv{j - 1}"], 0.5 * k * steps[j])
-    return np.sqrt(sigma ** 2 + window["w"].astype(float) ** 2 * extra)
+        prev = {"sigma_mv_m": window[f"smv{j - 1}"], "valid": window[f"mv{j - 1}"]}
+        unreached = unreached_after(prev, unreached, window[f"smv{j}"].shape, gamma, 0.5 * k * steps[j])
+    return with_unreached(sigma.astype(np.float64), window["w"], unreached)[0]
 
 
-def tile_samples(out: Path, gamma: float, samples: int = 4000):
-    """Per tile: (name, sampled errors, sampled σ, all errors, all σ) over its windows' valid pixels."""
+def read_windows(out: Path) -> dict[str, list[dict]]:
+    """The saved windows of ``collect``, by tile name (read once for every γ)."""
     windows = defaultdict(list)
     for f in sorted(glob.glob(str(out / "*_*_*.npz"))):
         windows[Path(f).name.rsplit("_", 2)[0]].append(dict(np.load(f)))
+    return dict(sorted(windows.items()))
+
+
+def tile_samples(windows: dict[str, list[dict]], gamma: float, samples: int = 4000):
+    """Per tile: (name, sampled errors, sampled σ, all errors, all σ) over its windows' valid pixels."""
     rng = np.random.default_rng(0)
-    for name, ws in sorted(windows.items()):
+    for name, ws in windows.items():
         e = np.concatenate([w["e"][w["valid"]] for w in ws])
         s = np.concatenate([sigma_with_reach(w, gamma)[w["valid"]] for w in ws])
         idx = rng.choice(e.size, min(samples, e.size), replace=False)
@@ -113,9 +117,9 @@ def choose(out: Path, gammas: list[float]) -> list[dict]:
     """One row per γ: calibration, per-tier coverage, the worst tier's distance, flagged share, median σ."""
     from georay.evaluation.calibration import coverage, fit_scale_and_floor
 
-    rows = []
+    rows, windows = [], read_windows(out)
     for gamma in gammas:
-        tiles = list(tile_samples(out, gamma))
+        tiles = list(tile_samples(windows, gamma))
         errors, sigmas = [t[1] for t in tiles], [t[2] for t in tiles]
         a, b = fit_scale_and_floor(errors, sigmas)
         tiers = {}

@@ -158,10 +158,7 @@ def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: W
                               ray_centre_m=centre, ray_step_m=step if j > 0 else None)
         record.append({"level": level, "step_m": float(step), "hypotheses": k,
                        "shape": list(out["height_rel_m"].shape)})
-    # the fused height carries w times the multi-view error the refinements could not reach
-    unreached_m = np.zeros(out["sigma_m"].shape) if unreached is None else np.sqrt(unreached)
-    out["sigma_unreached_m"] = (out["fusion_weight"] * unreached_m).astype(out["sigma_m"].dtype)
-    out["sigma_m"] = np.hypot(out["sigma_m"], out["sigma_unreached_m"])
+    out["sigma_m"], out["sigma_unreached_m"] = with_unreached(out["sigma_m"], out["fusion_weight"], unreached)
     # the last stage's rays are full-image pixels
     out["cols"] = out["cols"] + ref_window.col0
     out["rows"] = out["rows"] + ref_window.row0
@@ -179,3 +176,14 @@ def unreached_after(prev: dict, unreached, shape, factor: float, reach_m: float)
         sigma = np.where(prev["valid"], factor * prev["sigma_mv_m"].astype(np.float64), 0.0)
         var = var + unreached_variance_m2(sigma, reach_m)
     return upsample_to(var, shape)
+
+
+def with_unreached(sigma_m: np.ndarray, weight: np.ndarray, unreached) -> tuple[np.ndarray, np.ndarray]:
+    """(σ with the unreached part, that part w·σ_unreached), both of ``sigma_m``'s dtype.
+
+    The fused height carries w times the multi-view error the refinements could not reach;
+    ``unreached``: its variance (m²) on σ's grid, or None (no refinement).
+    """
+    unreached_m = np.zeros(sigma_m.shape) if unreached is None else np.sqrt(unreached)
+    part = (weight * unreached_m).astype(sigma_m.dtype)
+    return np.hypot(sigma_m, part), part
