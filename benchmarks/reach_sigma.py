@@ -29,8 +29,6 @@ import numpy as np
 from georay.model.cascade import unreached_after, with_unreached
 from georay.synth.tiers import HELD_OUT_SEED
 
-LEVELS = (0.683, 0.95)
-
 
 def collect(out: Path, tiles: list[Path]) -> None:
     """Reconstruct each tile, saving every window's stage σs and errors (the model's σ before the reach term)."""
@@ -115,18 +113,15 @@ def tile_samples(windows: dict[str, list[dict]], gamma: float, samples: int = 40
 
 def choose(out: Path, gammas: list[float]) -> list[dict]:
     """One row per γ: calibration, per-tier coverage, the worst tier's distance, flagged share, median σ."""
-    from georay.evaluation.calibration import coverage, fit_scale_and_floor
+    from georay.evaluation.calibration import coverage_by_group, fit_scale_and_floor
 
     rows, windows = [], read_windows(out)
     for gamma in gammas:
         tiles = list(tile_samples(windows, gamma))
         errors, sigmas = [t[1] for t in tiles], [t[2] for t in tiles]
         a, b = fit_scale_and_floor(errors, sigmas)
-        tiers = {}
-        for tier in sorted({t[0].split("_")[0] for t in tiles}):
-            idx = [i for i, t in enumerate(tiles) if t[0].startswith(tier + "_")]
-            tiers[tier] = coverage([errors[i] for i in idx], [sigmas[i] for i in idx], a, b)
-        worst = max(abs(c[f"{q:g}"] - q) for c in tiers.values() for q in LEVELS)
+        by_tier = coverage_by_group(errors, sigmas, [t[0].split("_")[0] for t in tiles], a, b)
+        tiers, worst = dict(sorted(by_tier["groups"].items())), by_tier["worst_points"] / 100
         e = np.concatenate([t[3] for t in tiles])
         s = np.hypot(a * np.concatenate([t[4] for t in tiles]), b)
         big = np.abs(e) > 10.0

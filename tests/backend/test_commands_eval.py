@@ -67,6 +67,18 @@ def test_calibration_fit_recovers_a_known_scale():
     assert after["0.95"] == pytest.approx(0.95, abs=0.02)
 
 
+def test_coverage_by_group_names_the_worst_group():
+    from georay.evaluation.calibration import coverage_by_group
+
+    errors = [np.array([0.5, 1.5, 2.5, 0.1]), np.array([0.2, 0.2, 0.2, 3.0]), np.array([5.0, 5.0, 0.1, 0.1])]
+    sigmas = [np.ones(4)] * 3
+    out = coverage_by_group(errors, sigmas, ["L1", "L2", "L1"], 1.0, 0.0)
+    # L1: tiles cover 2/4 and 2/4 within ±1σ, 3/4 and 2/4 within ±1.96σ; L2: 3/4 and 3/4
+    assert out["groups"]["L1"] == pytest.approx({"0.683": 0.5, "0.95": 0.625})
+    assert out["groups"]["L2"] == pytest.approx({"0.683": 0.75, "0.95": 0.75})
+    assert out["worst_points"] == pytest.approx(100 * (0.95 - 0.625))
+
+
 def test_evaluate_plane_sweep_on_one_tiny_tile(tmp_path, capsys):
     """End to end on one 128 px held-out tile with the classical baseline (no network): ~15 s."""
     out = tmp_path / "eval"

@@ -46,6 +46,16 @@ def coverage(errors: list[np.ndarray], sigmas: list[np.ndarray], scale: float, d
                                      for e, s in zip(errors, sigmas)])) for q in LEVELS}
 
 
+def coverage_by_group(errors: list[np.ndarray], sigmas: list[np.ndarray], groups: list[str], scale: float,
+                      datum_m: float) -> dict:
+    """:func:`coverage` of each group of tiles (e.g. each tier of a pooled fit), and ``worst_points``: the
+    largest distance (percentage points) of any group's coverage from its level."""
+    out = {g: coverage([e for e, h in zip(errors, groups) if h == g], [s for s, h in zip(sigmas, groups) if h == g],
+                       scale, datum_m) for g in dict.fromkeys(groups)}
+    worst = max(abs(c[f"{q:g}"] - q) for c in out.values() for q in LEVELS)
+    return {"groups": out, "worst_points": 100 * worst}
+
+
 def fit_scale_and_floor(errors: list[np.ndarray], sigmas: list[np.ndarray]) -> tuple[float, float]:
     """(a, b) of σ' = √((a·σ)² + b²): a on 49 log-spaced values in [0.5, 8], b (m) on 0.05 m steps in [0, 4]."""
     a = np.geomspace(0.5, 8.0, 49)[:, None]
@@ -84,7 +94,7 @@ def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, l
 
     Returns:
         The ``sigma_calibration`` record: ``scale``, ``datum_m``, the tiles it was fitted on, the
-        rule, and the interval coverage before and after.
+        rule, and the interval coverage before and after (pooled, and per tier after).
 
     Raises:
         BadInput: a malformed seed range, or one reaching the held-out seeds.
@@ -93,7 +103,7 @@ def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, l
     from georay.synth.tiers import seed_range
 
     tiers = [tiers] if isinstance(tiers, str) else list(tiers)
-    errors, sigmas = [], []
+    errors, sigmas, groups = [], [], []
     rng = np.random.default_rng(0)
     for tier in tiers:
         for seed in seed_range(seeds, held_out=False):
@@ -101,11 +111,13 @@ def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, l
             e, s = sample_errors(dsm, sig, truth, rng, samples)
             errors.append(e)
             sigmas.append(s)
+            groups.append(tier)
             log(f"{tier}_{seed}: median |e| {np.median(np.abs(e)):.2f} m, median σ {np.median(s):.2f} m")
     scale, datum_m = fit_scale_and_floor(errors, sigmas)
     fit = {"scale": scale, "datum_m": datum_m, "tier": " ".join(tiers), "seeds": seeds, "size_px": size, "rule": RULE}
     fit["coverage_before"] = coverage(errors, sigmas, 1.0, 0.0)
     fit["coverage_after"] = coverage(errors, sigmas, scale, datum_m)
+    fit["coverage_after_by_tier"] = coverage_by_group(errors, sigmas, groups, scale, datum_m)
     return fit
 
 
