@@ -24,7 +24,10 @@ change. History:
 - σ keeps what the cascade's refinements cannot reach (``reach_sigma_factor`` 2.5, chosen on the
   validation tiles 8000–8003: the coarse stage's error beyond a refinement's ± K·step/2, as
   N(0, (2.5·σ_mv)²)), and σ recalibrated for it (σ' = √((1.33·σ)² + 0.2²)): only the σ sum changes,
-  the DSM's is the same.
+  the DSM's is the same;
+- the embedded default became stage C of the transfer training (configs/transfer_stage_c.json: 600 more
+  steps with L3 weighted up; chosen on validation seeds 8000–8009, 10 tiles a tier) and σ recalibrated on
+  those 50 tiles (σ' = √((1.19·σ)² + 0.15²)): new weights, new sums; the grid is the same.
 """
 
 import hashlib
@@ -37,8 +40,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "b3b0e42ce4a13db2271ee06dfca2670a54ca2e974e9bd2f26a92fbd80c877770",
-    "sigma": "0ba5108faee02ad49b55639ff7a30f147dfa56da5de8868bf0eee69dc4147da4",
+    "dsm": "9062d6d01d89eb405544c9f3c2d3cf16c802b716681d08d837306c121cd676d4",
+    "sigma": "32340d4b594f8774b5aa457e5a05c1cfd19d868134d75c839db24806a759872c",
 }
 SHAPE = (280, 303)
 
