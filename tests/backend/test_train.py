@@ -48,7 +48,7 @@ def test_config_uses_the_seed_loss_weights_and_refuses_unknown_keys(tiles, tmp_p
 
 @pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
                                   "embedded_default_stage2.json", "transfer_stage_a.json", "transfer_stage_b.json",
-                                  "transfer_stage_c.json"])
+                                  "transfer_stage_c.json", "transfer_stage_d.json"])
 def test_shipped_configs_build_their_models(name, tmp_path):
     from pathlib import Path
 
