@@ -5,8 +5,9 @@ and multi-view mask on its own grid, each stage's hypothesis step, the fused σ 
 term, the fusion weight and the error against the tile's first-surface truth of view 0
 (``truth_view_0.tif``); one ``.npz`` per window in ``--out``. ``choose`` then applies, for every γ
 asked, the cascade's own rule (:func:`georay.model.cascade.unreached_after` stage by stage, then
-:func:`georay.model.cascade.with_unreached`), fits the calibration as ``georay calibrate``
-does (:func:`georay.evaluation.calibration.fit_scale_and_floor` on 4 000 sampled pixels a tile),
+:func:`georay.model.cascade.with_unreached`), fits a scale and a floor at the two headline levels
+(:func:`georay.evaluation.calibration.fit_calibration` without its pointing term, 4 000 sampled
+pixels a tile: how ``georay calibrate`` fitted when γ was chosen),
 and prints per tier the coverage at 68.3 / 95 %, the worst tier's distance from nominal (the
 criterion: smallest wins), the share of cells with |e| > 10 m that σ flags (σ ≥ |e|/3) and the
 median σ. Validation seeds only (below 9000): the tiles' seeds are refused otherwise.
@@ -113,13 +114,13 @@ def tile_samples(windows: dict[str, list[dict]], gamma: float, samples: int = 40
 
 def choose(out: Path, gammas: list[float]) -> list[dict]:
     """One row per γ: calibration, per-tier coverage, the worst tier's distance, flagged share, median σ."""
-    from georay.evaluation.calibration import coverage_by_group, fit_scale_and_floor
+    from georay.evaluation.calibration import coverage_by_group, fit_calibration
 
     rows, windows = [], read_windows(out)
     for gamma in gammas:
         tiles = list(tile_samples(windows, gamma))
         errors, sigmas = [t[1] for t in tiles], [t[2] for t in tiles]
-        a, b = fit_scale_and_floor(errors, sigmas)
+        a, b, _ = fit_calibration(errors, sigmas, levels=(0.683, 0.95))
         by_tier = coverage_by_group(errors, sigmas, [t[0].split("_")[0] for t in tiles], a, b)
         tiers, worst = dict(sorted(by_tier["groups"].items())), by_tier["worst_points"] / 100
         e = np.concatenate([t[3] for t in tiles])

@@ -223,6 +223,18 @@ def test_max_disparity_rate_is_the_most_oblique_view(scene):
     assert max_disparity_rate(rpcs[0], rpcs[1:], win, 2300.0) == max(rates)
 
 
+def test_height_per_pixel_of_disparity_combines_the_views(scene):
+    """m = 1/√Σρᵢ²: one view alone gives 1/ρ; two views a smaller height per pixel than either."""
+    from georay.model.cascade import height_per_disparity_px
+
+    rpcs, win = scene["rpcs"], Window.of(REF_WIN)
+    rates = [max_disparity_rate(rpcs[0], [r], win, 2300.0) for r in rpcs[1:]]
+    assert height_per_disparity_px(rpcs[0], rpcs[1:2], win, 2300.0) == pytest.approx(1 / rates[0], rel=1e-9)
+    both = height_per_disparity_px(rpcs[0], rpcs[1:], win, 2300.0)
+    assert both == pytest.approx(1 / np.sqrt(sum(r * r for r in rates)), rel=1e-9) and both < 1 / max(rates)
+    assert height_per_disparity_px(rpcs[0], [], win, 2300.0) == 0.0
+
+
 # ------------------------------------------------------------------------------ training samples
 def test_training_samples_of_every_stage_stack_into_one_batch(tmp_path):
     from georay.model.network import collate

@@ -55,16 +55,34 @@ def test_compare_models_refuses_held_out_seeds(tmp_path, capsys):
 
 
 def test_calibration_fit_recovers_a_known_scale():
-    from georay.evaluation.calibration import coverage, fit_scale_and_floor
+    from georay.evaluation.calibration import coverage, fit_calibration
 
     rng = np.random.default_rng(0)
     sigmas = [rng.uniform(0.5, 2.0, 4000) for _ in range(4)]
     errors = [rng.normal(0.0, 2.0 * s) for s in sigmas]  # the model's σ is half the true spread
-    scale, datum_m = fit_scale_and_floor(errors, sigmas)
-    assert scale == pytest.approx(2.0, rel=0.08) and datum_m < 0.3
+    scale, datum_m, pointing_px = fit_calibration(errors, sigmas)
+    assert scale == pytest.approx(2.0, rel=0.08) and datum_m < 0.3 and pointing_px == 0.0
     before, after = coverage(errors, sigmas, 1.0, 0.0), coverage(errors, sigmas, scale, datum_m)
     assert before["0.683"] < 0.45 and after["0.683"] == pytest.approx(0.683, abs=0.02)
     assert after["0.95"] == pytest.approx(0.95, abs=0.02)
+
+
+def test_calibration_fit_recovers_a_pointing_term_that_grows_with_the_height_per_pixel():
+    """Errors of spread √((1.5σ)² + (0.8 px · m)²) on tiles of 0.4 to 2.6 m per px: the fit finds a
+    and c, and only the pointing term brings every tier's coverage near nominal."""
+    from georay.evaluation.calibration import coverage_by_group, fit_calibration
+
+    rng = np.random.default_rng(1)
+    m = [0.4, 0.4, 0.4, 2.6, 2.6, 2.6]
+    groups = ["fine"] * 3 + ["coarse"] * 3
+    sigmas = [rng.uniform(0.3, 1.0, 2000) for _ in m]
+    errors = [rng.normal(0.0, np.hypot(1.5 * s, 0.8 * mi)) for s, mi in zip(sigmas, m)]
+    a, b, c = fit_calibration(errors, sigmas, m, groups)
+    assert c == pytest.approx(0.8, abs=0.15) and 1.1 < a < 1.7 and b < 0.6  # (a and b trade off a little)
+    levels = (0.2, 0.5, 0.683, 0.9, 0.95)
+    assert coverage_by_group(errors, sigmas, groups, a, b, c, m, levels)["worst_points"] < 3.0
+    a0, b0, _ = fit_calibration(errors, sigmas, None, groups)  # scale and floor alone
+    assert coverage_by_group(errors, sigmas, groups, a0, b0, levels=levels)["worst_points"] > 8.0
 
 
 def test_coverage_by_group_names_the_worst_group():

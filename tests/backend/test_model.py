@@ -280,6 +280,16 @@ def test_sigma_calibration_of_a_model_file_is_applied_to_its_own_modes_only(mode
     assert np.allclose(NetworkEstimator(str(path), "cpu", calibrate=False)(*args)[1], raw, rtol=1e-6)
     assert np.allclose(NetworkEstimator(str(path), "cpu", fusion="mv-only")(*args)[1],
                        run(model, scene, fusion="mv-only")["sigma_m"], rtol=1e-6)  # ablations: raw σ
+    # with a pointing term: the floor grows with the window's height per pixel of disparity
+    from georay.model.cascade import height_per_disparity_px
+
+    with_pointing = save_model(model, tmp_path / "cal_c.safetensors",
+                               {"sigma_calibration": dict(cal, pointing_px=0.6)})
+    b = scene["bracket"]
+    m = height_per_disparity_px(rpcs[0], rpcs[1:], Window.of(REF_WIN), 0.5 * (b.lo_m + b.hi_m))
+    assert 0.05 < m < 20.0
+    _, sigma_c = NetworkEstimator(str(with_pointing), "cpu")(*args)
+    assert np.allclose(sigma_c, np.sqrt((1.7 * raw) ** 2 + 0.8 ** 2 + (0.6 * m) ** 2), rtol=1e-6)
 
 
 def test_corrupted_or_foreign_checkpoints_are_refused(model, tmp_path):

@@ -1,14 +1,20 @@
 """σ calibration of a model (``georay calibrate``) on synthetic tiles below the held-out line.
 
 The network's σ is the spread it expects in the relief; at k = 0 a DSM's error also holds the
-datum error, which is one number per tile. This fits the two numbers of
+datum error, one number per window. Part of it is the views' relative pointing error along the
+rays, which no image reveals (a shift along the epipolar line is a height change): it is a few
+tenths of a pixel, so in metres it grows with the height per pixel of disparity of the window's
+geometry, m = 1/√(Σᵢ ρᵢ²) (ρᵢ the disparity rate of source view i, px/m; 0.4 m at 0.5 m GSD and
+30° convergence, 2.6 m for a 2.5 m three-line camera). This fits the three numbers of
 
-    σ' = √((a·σ)² + b²)
+    σ' = √((a·σ)² + b² + (c·m)²)        (a: scale, b: datum floor, m; c: pointing error, px)
 
-so that the absolute-frame intervals ±σ' and ±1.96σ' hold 68.3 % and 95 % of the errors over the
-calibration tiles (each tile weighted alike; a grid search over a and b). The fit is stored in
-the model file's information (``sigma_calibration``), which ``georay reconstruct`` applies for the
-model's own fusion and datum head (:class:`georay.reconstruct.pipeline.NetworkEstimator`).
+so that the absolute-frame intervals ±z·σ' hold their share of the errors at every level of the
+reliability diagram (:data:`georay.evaluation.uncertainty.RELIABILITY_LEVELS`), each tier of the
+fit weighted alike and each tile within its tier (a coarse then a fine grid search). The fit is
+stored in the model file's information (``sigma_calibration``), which ``georay reconstruct``
+applies per window for the model's own fusion and datum head
+(:class:`georay.reconstruct.estimators.NetworkEstimator`).
 """
 
 from __future__ import annotations
@@ -17,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-#: the interval levels the fit aims at (fraction of errors within ±z·σ')
+#: the headline interval levels (fraction of errors within ±z·σ') reported before and after the fit
 LEVELS = (0.683, 0.95)
-RULE = "sigma' = sqrt((scale*sigma)^2 + datum_m^2), absolute frame at k = 0"
+RULE = ("sigma' = sqrt((scale*sigma)^2 + datum_m^2 + (pointing_px*m)^2), absolute frame at k = 0; "
+        "m = 1/sqrt(sum of the source views' squared disparity rates), m per px, at each window")
 
 
 def z_of(q: float) -> float:
@@ -29,40 +36,106 @@ def z_of(q: float) -> float:
     return float(ndtri(0.5 + q / 2))
 
 
-def coverage_gap(errors: list[np.ndarray], sigmas: list[np.ndarray], a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Σ over the two levels of (tile-mean coverage − level)², for every (a, b) of the grids."""
-    gap = np.zeros(np.broadcast(a, b).shape)
-    for q in LEVELS:
-        z = z_of(q)
-        cover = np.mean([np.mean(np.abs(e)[None, None, :] <= z * np.sqrt((a[..., None] * s) ** 2 + b[..., None] ** 2),
-                                 axis=-1) for e, s in zip(errors, sigmas)], axis=0)
-        gap += (cover - q) ** 2
-    return gap
+def calibrated_sigma(sigma, scale: float, datum_m: float, pointing_px: float = 0.0, m_per_px=0.0):
+    """σ' = √((scale·σ)² + datum_m² + (pointing_px·m_per_px)²), metres."""
+    return np.hypot(scale * np.asarray(sigma, np.float64), np.hypot(datum_m, pointing_px * np.asarray(m_per_px)))
 
 
-def coverage(errors: list[np.ndarray], sigmas: list[np.ndarray], scale: float, datum_m: float) -> dict:
-    """Tile-mean fraction of |error| within ±z·σ' at each level (``{"0.683": …, "0.95": …}``)."""
-    return {f"{q:g}": float(np.mean([np.mean(np.abs(e) <= z_of(q) * np.hypot(scale * s, datum_m))
-                                     for e, s in zip(errors, sigmas)])) for q in LEVELS}
+def _per_tile(values, n: int) -> list[float]:
+    return [0.0] * n if values is None else [float(v) for v in values]
+
+
+def coverage(errors: list[np.ndarray], sigmas: list[np.ndarray], scale: float, datum_m: float,
+             pointing_px: float = 0.0, m_per_px=None, levels=LEVELS) -> dict:
+    """Tile-mean fraction of |error| within ±z·σ' at each level (``{"0.683": …, "0.95": …}``).
+
+    ``m_per_px``: each tile's height per pixel of disparity (m); None = no pointing term.
+    """
+    m = _per_tile(m_per_px, len(errors))
+    return {f"{q:g}": float(np.mean([np.mean(np.abs(e) <= z_of(q) * calibrated_sigma(s, scale, datum_m, pointing_px, mi))
+                                     for e, s, mi in zip(errors, sigmas, m)])) for q in levels}
 
 
 def coverage_by_group(errors: list[np.ndarray], sigmas: list[np.ndarray], groups: list[str], scale: float,
-                      datum_m: float) -> dict:
+                      datum_m: float, pointing_px: float = 0.0, m_per_px=None, levels=LEVELS) -> dict:
     """:func:`coverage` of each group of tiles (e.g. each tier of a pooled fit), and ``worst_points``: the
     largest distance (percentage points) of any group's coverage from its level."""
-    out = {g: coverage([e for e, h in zip(errors, groups) if h == g], [s for s, h in zip(sigmas, groups) if h == g],
-                       scale, datum_m) for g in dict.fromkeys(groups)}
-    worst = max(abs(c[f"{q:g}"] - q) for c in out.values() for q in LEVELS)
+    m = _per_tile(m_per_px, len(errors))
+
+    def part(values, g):
+        return [v for v, h in zip(values, groups) if h == g]
+
+    out = {g: coverage(part(errors, g), part(sigmas, g), scale, datum_m, pointing_px, part(m, g), levels)
+           for g in dict.fromkeys(groups)}
+    worst = max(abs(c[f"{q:g}"] - q) for c in out.values() for q in levels)
     return {"groups": out, "worst_points": 100 * worst}
 
 
-def fit_scale_and_floor(errors: list[np.ndarray], sigmas: list[np.ndarray]) -> tuple[float, float]:
-    """(a, b) of σ' = √((a·σ)² + b²): a on 49 log-spaced values in [0.5, 8], b (m) on 0.05 m steps in [0, 4]."""
-    a = np.geomspace(0.5, 8.0, 49)[:, None]
-    b = np.linspace(0.0, 4.0, 81)[None, :]
-    gap = coverage_gap(errors, sigmas, a, b)
-    i, j = np.unravel_index(np.argmin(gap), gap.shape)
-    return float(a[i, 0]), float(b[0, j])
+def _gap(ratio_tiles, groups, levels) -> np.ndarray:
+    """Σ over groups of the mean over levels of (group coverage − level)²; ratio_tiles: per tile [..., n] |e|/σ'."""
+    order = np.argsort(levels)
+    q = np.asarray(levels, np.float64)[order]
+    z = np.array([z_of(v) for v in q])
+    cover = {g: [] for g in dict.fromkeys(groups)}
+    for r, g in zip(ratio_tiles, groups):
+        r2 = r.reshape(-1, r.shape[-1])
+        # bin of each ratio among the sorted z (r ≤ z_l ⇔ bin ≤ l), counted per row, then cumulated
+        bins = np.searchsorted(z, r2, side="left") + (z.size + 1) * np.arange(r2.shape[0])[:, None]
+        counts = np.bincount(bins.ravel(), minlength=r2.shape[0] * (z.size + 1)).reshape(r2.shape[0], -1)
+        cover[g].append((np.cumsum(counts, axis=1)[:, :-1] / r2.shape[1]).reshape(*r.shape[:-1], z.size))
+    return sum(np.mean((np.mean(c, axis=0) - q) ** 2, axis=-1) for c in cover.values())
+
+
+def fit_calibration(errors: list[np.ndarray], sigmas: list[np.ndarray], m_per_px=None, groups=None,
+                    levels=None) -> tuple[float, float, float]:
+    """(a, b, c) of σ' = √((a·σ)² + b² + (c·m)²), m the tiles' ``m_per_px`` (None: c stays 0).
+
+    A grid search, coarse then fine around the best: a in [0.5, 8] (log-spaced), b in [0, 4] m,
+    c in [0, 3] px. ``groups`` (default one) are weighted alike; ``levels`` default to the
+    reliability diagram's.
+    """
+    from georay.evaluation.uncertainty import RELIABILITY_LEVELS
+
+    levels = RELIABILITY_LEVELS if levels is None else levels
+    groups = ["all"] * len(errors) if groups is None else list(groups)
+    m = np.array(_per_tile(m_per_px, len(errors)))
+    with_c = m_per_px is not None
+    abs_e = [np.abs(np.asarray(e, np.float64)) for e in errors]
+    sig = [np.asarray(s, np.float64) for s in sigmas]
+
+    def search(a_grid, b_grid, c_grid):
+        best = (np.inf, None)
+        for b in b_grid:
+            for c in c_grid:
+                ratios = [e[None, :] / calibrated_sigma(s[None, :] * a_grid[:, None], 1.0, b, c, mi)
+                          for e, s, mi in zip(abs_e, sig, m)]
+                gap = _gap(ratios, groups, levels)
+                i = int(np.argmin(gap))
+                if gap[i] < best[0]:
+                    best = (gap[i], (float(a_grid[i]), float(b), float(c)))
+        return best[1]
+
+    a, b, c = search(np.geomspace(0.5, 8.0, 25), np.arange(0.0, 4.01, 0.25),
+                     np.arange(0.0, 3.01, 0.25) if with_c else [0.0])
+    a_fine = np.clip(a * np.geomspace(0.89, 1.12, 11), 0.5, 8.0)
+    b_fine = np.clip(b + np.arange(-0.2, 0.21, 0.05), 0.0, 4.0)
+    c_fine = np.clip(c + np.arange(-0.2, 0.21, 0.05), 0.0, 3.0) if with_c else [0.0]
+    return search(a_fine, np.unique(b_fine), np.unique(c_fine))
+
+
+def height_per_pixel_m(tile) -> float:
+    """m of a synthetic tile: height per pixel of disparity at its reference view's centre (m)."""
+    from georay.camera.rpc_readers import load_rpc
+    from georay.model.cascade import height_per_disparity_px
+    from georay.model.rays import Window
+
+    views = sorted(Path(tile).glob("view_*.tif"), key=lambda p: int(p.stem.split("_")[1]))
+    ref, *srcs = [load_rpc(v) for v in views]
+    import rasterio
+
+    with rasterio.open(views[0]) as ds:
+        window = Window(0, 0, ds.width, ds.height)
+    return height_per_disparity_px(ref, srcs, window, ref.h_off)
 
 
 def sample_errors(dsm, sigma, truth, rng, samples: int) -> tuple[np.ndarray, np.ndarray]:
@@ -93,8 +166,9 @@ def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, l
         log: called with one line per tile.
 
     Returns:
-        The ``sigma_calibration`` record: ``scale``, ``datum_m``, the tiles it was fitted on, the
-        rule, and the interval coverage before and after (pooled, and per tier after).
+        The ``sigma_calibration`` record: ``scale``, ``datum_m``, ``pointing_px``, the tiles it was
+        fitted on, the rule, and the interval coverage before and after (pooled, and per tier after,
+        at the headline levels and at every level of the reliability diagram).
 
     Raises:
         BadInput: a malformed seed range, or one reaching the held-out seeds.
@@ -103,7 +177,7 @@ def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, l
     from georay.synth.tiers import seed_range
 
     tiers = [tiers] if isinstance(tiers, str) else list(tiers)
-    errors, sigmas, groups = [], [], []
+    errors, sigmas, groups, m_per_px = [], [], [], []
     rng = np.random.default_rng(0)
     for tier in tiers:
         for seed in seed_range(seeds, held_out=False):
@@ -112,12 +186,19 @@ def calibrate(model, tiers, seeds: str, size: int, tiles, samples: int = 4000, l
             errors.append(e)
             sigmas.append(s)
             groups.append(tier)
-            log(f"{tier}_{seed}: median |e| {np.median(np.abs(e)):.2f} m, median σ {np.median(s):.2f} m")
-    scale, datum_m = fit_scale_and_floor(errors, sigmas)
-    fit = {"scale": scale, "datum_m": datum_m, "tier": " ".join(tiers), "seeds": seeds, "size_px": size, "rule": RULE}
+            m_per_px.append(height_per_pixel_m(Path(tiles) / f"{tier}_{seed}"))
+            log(f"{tier}_{seed}: median |e| {np.median(np.abs(e)):.2f} m, median σ {np.median(s):.2f} m, "
+                f"{m_per_px[-1]:.2f} m per px of disparity")
+    scale, datum_m, pointing_px = fit_calibration(errors, sigmas, m_per_px, groups)
+    fit = {"scale": scale, "datum_m": datum_m, "pointing_px": pointing_px, "tier": " ".join(tiers), "seeds": seeds,
+           "size_px": size, "rule": RULE}
+    after = (scale, datum_m, pointing_px, m_per_px)
     fit["coverage_before"] = coverage(errors, sigmas, 1.0, 0.0)
-    fit["coverage_after"] = coverage(errors, sigmas, scale, datum_m)
-    fit["coverage_after_by_tier"] = coverage_by_group(errors, sigmas, groups, scale, datum_m)
+    fit["coverage_after"] = coverage(errors, sigmas, *after)
+    fit["coverage_after_by_tier"] = coverage_by_group(errors, sigmas, groups, *after)
+    from georay.evaluation.uncertainty import RELIABILITY_LEVELS
+
+    fit["reliability_after_by_tier"] = coverage_by_group(errors, sigmas, groups, *after, levels=RELIABILITY_LEVELS)
     return fit
 
 

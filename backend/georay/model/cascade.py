@@ -45,6 +45,15 @@ def max_disparity_rate(ref_rpc: RPCModel, src_rpcs: list[RPCModel], ref_window: 
     return rho if math.isfinite(rho) and rho > 0 else 1e-6
 
 
+def height_per_disparity_px(ref_rpc: RPCModel, src_rpcs: list[RPCModel], ref_window: Window, h_m: float) -> float:
+    """m = 1/√(Σᵢ ρᵢ²): the height (m) that one pixel of disparity along the rays, common to the
+    source views, stands for at the window centre (the least-squares height of a pointing error)."""
+    c = ref_window.col0 + 0.5 * ref_window.width
+    r = ref_window.row0 + 0.5 * ref_window.height
+    total = sum(float(disparity_rate(ref_rpc, s, c, r, h_m)[0]) ** 2 for s in src_rpcs)
+    return 1.0 / math.sqrt(total) if math.isfinite(total) and total > 0 else 0.0
+
+
 def coarse_level(rho_max: float, bracket_m: float, k: int, window_px: int, cfg: CascadeConfig, stride: int) -> int:
     """The pyramid level f (a power of two) of the coarse stage.
 

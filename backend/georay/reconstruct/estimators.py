@@ -40,9 +40,21 @@ class NetworkEstimator:
         self.stride = self.model.stride
         self.fusion, self.datum = fusion, datum
         self.name = f"georay:{path.name}"
-        # σ' = √((a·σ)² + b²), fitted for the model's own fusion and datum head; not for ablations
+        # σ' = √((a·σ)² + b² + (c·m)²), fitted for the model's own fusion and datum head; not for ablations
         cal = self.info.get("sigma_calibration") if calibrate and fusion is None and datum is None else None
         self.sigma_scale, self.sigma_floor_m = (cal["scale"], cal["datum_m"]) if cal else (1.0, 0.0)
+        self.sigma_pointing_px = cal.get("pointing_px", 0.0) if cal else 0.0
+
+    def floor_m(self, ref_rpc, src_rpcs, ref_window, bracket) -> float:
+        """The window's σ floor √(b² + (c·m)²): the datum floor and its views' pointing term (m)."""
+        if not self.sigma_pointing_px:
+            return self.sigma_floor_m
+        from georay.model.cascade import height_per_disparity_px
+        from georay.model.rays import Bracket, Window
+
+        lo, hi = (bracket.lo_m, bracket.hi_m) if isinstance(bracket, Bracket) else bracket
+        m = height_per_disparity_px(ref_rpc, src_rpcs, Window.of(ref_window), 0.5 * (lo + hi))
+        return float(np.hypot(self.sigma_floor_m, self.sigma_pointing_px * m))
 
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view=False):
         """Heights (m, RPC frame, NaN = none) and σ (m), float64 [H // stride, W // stride].
@@ -53,7 +65,8 @@ class NetworkEstimator:
         out = self.model.infer(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
                                fusion=self.fusion, datum=self.datum, device=self.device)
         keep = out["valid"] | (self.fusion == "mono-only")
-        sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), self.sigma_floor_m)
+        floor = self.floor_m(ref_rpc, src_rpcs, ref_window, bracket)
+        sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), floor)
         height = np.where(keep, out["height_m"], np.nan)
         if not next_view:
             return height, sigma
@@ -62,7 +75,7 @@ class NetworkEstimator:
         sigma_next = sigma_with_one_more_view(*network_streams(out, len(src_imgs)))
         # what the cascade's refinements could not reach stays with one more view (as today's σ holds it)
         sigma_next = np.hypot(sigma_next, out.get("sigma_unreached_m", 0.0))
-        return height, sigma, next_view_gain_m(out["sigma_m"], sigma_next, self.sigma_scale, self.sigma_floor_m)
+        return height, sigma, next_view_gain_m(out["sigma_m"], sigma_next, self.sigma_scale, floor)
 
 
 class SweepEstimator:
@@ -81,7 +94,7 @@ class SweepEstimator:
     stride = 1
     name = "plane-sweep"
     device = "cpu"
-    sigma_scale, sigma_floor_m = 1.0, 0.0  # no σ calibration
+    sigma_scale, sigma_floor_m, sigma_pointing_px = 1.0, 0.0, 0.0  # no σ calibration
 
     def __init__(self, steps: int, patch: int = 7):
         from georay.model.config import CascadeConfig

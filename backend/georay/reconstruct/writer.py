@@ -142,7 +142,8 @@ def product_tags(job, estimator, reference: str, bracket, pointing: list) -> dic
         "GEORAY_MODEL": estimator.name, "GEORAY_VIEWS": ",".join(Path(p).name for p in job.images),
         "GEORAY_REFERENCE_VIEW": Path(reference).name, "VERTICAL_DATUM": job.vertical_datum,
         "GEORAY_CONTROL_K": "0", "GEORAY_BRACKET_M": f"{bracket[0]:.3f},{bracket[1]:.3f}",
-        "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": estimator.sigma_scale, "datum_m": estimator.sigma_floor_m}),
+        "GEORAY_SIGMA_CALIBRATION": json.dumps({"scale": estimator.sigma_scale, "datum_m": estimator.sigma_floor_m,
+                                                "pointing_px": estimator.sigma_pointing_px}),
         "GEORAY_POINTING": json.dumps(pointing), "GEORAY_JOB": json.dumps(asdict(job)), "UNITS": "metre",
         **job.extra_tags,
     }
