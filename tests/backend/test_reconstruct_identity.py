@@ -27,7 +27,11 @@ change. History:
   the DSM's is the same;
 - the embedded default became stage C of the transfer training (configs/transfer_stage_c.json: 600 more
   steps with L3 weighted up; chosen on validation seeds 8000–8009, 10 tiles a tier) and σ recalibrated on
-  those 50 tiles (σ' = √((1.19·σ)² + 0.15²)): new weights, new sums; the grid is the same.
+  those 50 tiles (σ' = √((1.19·σ)² + 0.15²)): new weights, new sums; the grid is the same;
+- the embedded default became stage D (configs/transfer_stage_d.json: 600 more steps with L3 and L4
+  weighted up; chosen on the same validation tiles) and σ recalibrated on them with the pointing term
+  (σ' = √((0.67·σ)² + 0.4² + (0.6 px·m)²), m the window's height per pixel of disparity): new weights,
+  new sums; the grid is the same.
 """
 
 import hashlib
@@ -40,8 +44,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "9062d6d01d89eb405544c9f3c2d3cf16c802b716681d08d837306c121cd676d4",
-    "sigma": "32340d4b594f8774b5aa457e5a05c1cfd19d868134d75c839db24806a759872c",
+    "dsm": "f3b2a074cde5f3fbdcba0d84b7c074148c055ed5a39c154b6f0d48eb189c28b0",
+    "sigma": "5316264aa1da9a1e259ba3e4199b6a11d32228efe70ee641081cc04f50701a7a",
 }
 SHAPE = (280, 303)
 

@@ -65,7 +65,7 @@ def test_shipped_configs_build_their_models(name, tmp_path):
 
         shipped, built = read_checkpoint(default_model_path())[0], ModelConfig.from_dict(cfg.model)
         assert shipped.weights_layout() == built.weights_layout()  # each stage goes on from the one before
-        if name == "transfer_stage_c.json":  # the last stage: the shipped model is what it builds
+        if name == "transfer_stage_d.json":  # the last stage: the shipped model is what it builds
             assert shipped.to_dict() == built.to_dict()
         if name.startswith("transfer_stage"):  # with the cascade, every stage of it, 2-4 views
             assert built.cascade.enabled and cfg.sampler["refine_p"] > 0 and cfg.sampler["views"][0] == 2
