@@ -120,7 +120,7 @@ def choose(out: Path, gammas: list[float]) -> list[dict]:
     for gamma in gammas:
         tiles = list(tile_samples(windows, gamma))
         errors, sigmas = [t[1] for t in tiles], [t[2] for t in tiles]
-        a, b, _ = fit_calibration(errors, sigmas, levels=(0.683, 0.95))
+        a, b, _ = fit_calibration(errors, sigmas, levels=(0.683, 0.95), min_scale=0.5)
         by_tier = coverage_by_group(errors, sigmas, [t[0].split("_")[0] for t in tiles], a, b)
         tiers, worst = dict(sorted(by_tier["groups"].items())), by_tier["worst_points"] / 100
         e = np.concatenate([t[3] for t in tiles])

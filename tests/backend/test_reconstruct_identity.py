@@ -30,8 +30,8 @@ change. History:
   those 50 tiles (σ' = √((1.19·σ)² + 0.15²)): new weights, new sums; the grid is the same;
 - the embedded default became stage D (configs/transfer_stage_d.json: 600 more steps with L3 and L4
   weighted up; chosen on the same validation tiles) and σ recalibrated on them with the pointing term
-  (σ' = √((0.67·σ)² + 0.4² + (0.6 px·m)²), m the window's height per pixel of disparity): new weights,
-  new sums; the grid is the same.
+  (σ' = √(σ² + (0.45 px·m)²), m the window's height per pixel of disparity; the scale kept ≥ 1): new
+  weights, new sums; the grid is the same.
 """
 
 import hashlib
@@ -45,7 +45,7 @@ from georay.synth import make_scene
 
 SHA256 = {
     "dsm": "f3b2a074cde5f3fbdcba0d84b7c074148c055ed5a39c154b6f0d48eb189c28b0",
-    "sigma": "5316264aa1da9a1e259ba3e4199b6a11d32228efe70ee641081cc04f50701a7a",
+    "sigma": "bf8c6d6fd506b09bccd3dd9cb5e354a68660eae7ecddbab8a3d31720a0d2dedc",
 }
 SHAPE = (280, 303)
 

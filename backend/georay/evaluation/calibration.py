@@ -9,8 +9,8 @@ geometry, m = 1/√(Σᵢ ρᵢ²) (ρᵢ the disparity rate of source view i, p
 
     σ' = √((a·σ)² + b² + (c·m)²)        (a: scale, b: datum floor, m; c: pointing error, px)
 
-so that the absolute-frame intervals ±z·σ' hold their share of the errors at every level of the
-reliability diagram (:data:`georay.evaluation.uncertainty.RELIABILITY_LEVELS`), each tier of the
+with a ≥ 1 (:data:`MIN_SCALE`), so that the absolute-frame intervals ±z·σ' hold their share of the
+errors at every level of the reliability diagram (:data:`georay.evaluation.uncertainty.RELIABILITY_LEVELS`), each tier of the
 fit weighted alike and each tile within its tier (a coarse then a fine grid search). The fit is
 stored in the model file's information (``sigma_calibration``), which ``georay reconstruct``
 applies per window for the model's own fusion and datum head
@@ -23,6 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+#: the smallest scale a fit may give: calibration only widens the network's σ. Where it is large (water,
+#: occlusions, a search that went astray) a shrunk σ stops warning of errors of tens of metres; on the
+#: validation tiles a free fit (a = 0.67 with the pointing term) flagged 17–51 % of the cells off by
+#: more than 10 m on L2 and L5, against 43–93 % with a ≥ 1
+MIN_SCALE = 1.0
 #: the headline interval levels (fraction of errors within ±z·σ') reported before and after the fit
 LEVELS = (0.683, 0.95)
 RULE = ("sigma' = sqrt((scale*sigma)^2 + datum_m^2 + (pointing_px*m)^2), absolute frame at k = 0; "
@@ -87,12 +92,12 @@ def _gap(ratio_tiles, groups, levels) -> np.ndarray:
 
 
 def fit_calibration(errors: list[np.ndarray], sigmas: list[np.ndarray], m_per_px=None, groups=None,
-                    levels=None) -> tuple[float, float, float]:
+                    levels=None, min_scale: float = MIN_SCALE) -> tuple[float, float, float]:
     """(a, b, c) of σ' = √((a·σ)² + b² + (c·m)²), m the tiles' ``m_per_px`` (None: c stays 0).
 
-    A grid search, coarse then fine around the best: a in [0.5, 8] (log-spaced), b in [0, 4] m,
-    c in [0, 3] px. ``groups`` (default one) are weighted alike; ``levels`` default to the
-    reliability diagram's.
+    A grid search, coarse then fine around the best: a in [min_scale, 8] (log-spaced), b in
+    [0, 4] m, c in [0, 3] px. ``groups`` (default one) are weighted alike; ``levels`` default to
+    the reliability diagram's.
     """
     from georay.evaluation.uncertainty import RELIABILITY_LEVELS
 
@@ -115,9 +120,9 @@ def fit_calibration(errors: list[np.ndarray], sigmas: list[np.ndarray], m_per_px
                     best = (gap[i], (float(a_grid[i]), float(b), float(c)))
         return best[1]
 
-    a, b, c = search(np.geomspace(0.5, 8.0, 25), np.arange(0.0, 4.01, 0.25),
+    a, b, c = search(np.geomspace(min_scale, 8.0, 25), np.arange(0.0, 4.01, 0.25),
                      np.arange(0.0, 3.01, 0.25) if with_c else [0.0])
-    a_fine = np.clip(a * np.geomspace(0.89, 1.12, 11), 0.5, 8.0)
+    a_fine = np.unique(np.clip(a * np.geomspace(0.89, 1.12, 11), min_scale, 8.0))
     b_fine = np.clip(b + np.arange(-0.2, 0.21, 0.05), 0.0, 4.0)
     c_fine = np.clip(c + np.arange(-0.2, 0.21, 0.05), 0.0, 3.0) if with_c else [0.0]
     return search(a_fine, np.unique(b_fine), np.unique(c_fine))
