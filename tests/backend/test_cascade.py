@@ -75,6 +75,12 @@ def test_the_coarse_level_keeps_hypotheses_within_the_spacing_and_refinements_re
     assert coarse_level(1.15, 30.0, 32, 160, cfg, 2) == 1 and stage_levels(1) == [1, 1]
     # the window caps the level: a 64-px window keeps 32 px a side
     assert coarse_level(2.8, 1000.0, 32, 64, cfg, 2) == 2
+    # a floor on the coarse level: the narrow bracket's coarse stage on images reduced twice,
+    # a wide bracket's level as before, and the window's cap above the floor
+    floor = CascadeConfig(enabled=True, min_coarse_level=2)
+    assert coarse_level(1.15, 30.0, 32, 160, floor, 2) == 2 and stage_levels(2) == [2, 1]
+    assert coarse_level(2.8, 100.0, 32, 512, floor, 2) == 8
+    assert coarse_level(1.15, 30.0, 32, 32, floor, 2) == 1
     # a refinement's step: 1 px at its level, never coarser than half the previous step
     assert refinement_step(2, 2.0, 10.0, cfg) == pytest.approx(1.0)
     assert refinement_step(1, 2.0, 0.4, cfg) == pytest.approx(0.2)
@@ -100,17 +106,59 @@ def test_per_ray_hypotheses_trace_each_rays_own_heights(scene):
     assert np.allclose(geo.grid[0, k, i, j], expect, atol=1e-9)
 
 
-def test_the_per_ray_form_of_a_batch_gives_the_same_outputs(model, scene):
-    bracket = Bracket(2250.0, 2350.0)
+def one_pass_batch(scene, bracket):
+    """The batch of one pass over REF_WIN with the bracket's hypotheses."""
     wins = windows(scene, bracket)
     rpcs = scene["rpcs"]
     geo = compute_ray_geometry(rpcs[0], rpcs[1:], REF_WIN, wins, bracket, K, 2)
     ref = crop(scene["images"][0], Window.of(REF_WIN))
     src = [crop(scene["images"][i], w) for i, w in zip((1, 2), wins)]
-    batch = make_batch(ref, src, geo)
+    return make_batch(ref, src, geo)
+
+
+def test_the_per_ray_form_of_a_batch_gives_the_same_outputs(model, scene):
+    batch = one_pass_batch(scene, Bracket(2250.0, 2350.0))
     a, b = model(batch), model(per_ray(batch))
     for key in ("height_m", "sigma_m", "h_mv_rel_m", "z_inv", "geometry_token"):
         assert torch.equal(a[key], b[key]), key
+
+
+def test_a_floor_on_the_coarse_level_must_be_a_power_of_two():
+    from georay.errors import BadInput
+
+    for bad in (0, 3, 2.0):
+        with pytest.raises(BadInput, match="min_coarse_level"):
+            ModelConfig.from_dict({**TINY, "cascade": {"enabled": True, "min_coarse_level": bad}})
+
+
+def test_the_image_cache_gives_the_numbers_of_a_fresh_pass(model, scene):
+    batch = one_pass_batch(scene, Bracket(2250.0, 2350.0))
+    cache: dict = {}
+    with torch.no_grad():
+        fresh = model(batch)
+        first, again = model(batch, image_cache=cache), model(batch, image_cache=cache)
+    assert set(cache) == {"ref", "ref_feat", "src_feat", "mono"}
+    for key in ("height_m", "sigma_m", "h_mono_m", "sigma_mono_m", "z_inv"):
+        assert torch.equal(fresh[key], first[key]) and torch.equal(fresh[key], again[key]), key
+    # what the cache holds is what the pass used: a different cached relief changes the result
+    h, s_mono, r_std, scale = cache["mono"]
+    cache["mono"] = (h + 1.0, s_mono, r_std, scale)
+    with torch.no_grad():
+        other = model(batch, image_cache=cache)
+    assert not torch.equal(other["h_mono_m"], fresh["h_mono_m"])
+
+
+def test_a_floored_coarse_level_keeps_the_cascade_exact(model, scene):
+    floored = GeoRayModel(dataclasses.replace(
+        model.cfg, cascade=dataclasses.replace(model.cfg.cascade, min_coarse_level=2))).eval()
+    floored.load_state_dict(model.state_dict())
+    bracket = Bracket(2295.0, 2305.0)  # narrow: level 1 alone would do
+    a, b = infer(model, scene, bracket), infer(floored, scene, bracket)
+    assert [s["level"] for s in a["stages"]] == [1, 1] and [s["level"] for s in b["stages"]] == [2, 1]
+    assert a["height_m"].shape == b["height_m"].shape
+    delta = -4.1
+    c = infer(floored, scene, bracket.shifted(delta), rpcs=[r.shifted_height(delta) for r in scene["rpcs"]])
+    assert np.abs(c["height_m"] - b["height_m"] - delta).max() < 1e-9
 
 
 # ------------------------------------------------------------------------------ inference

@@ -63,7 +63,7 @@ def coarse_level(rho_max: float, bracket_m: float, k: int, window_px: int, cfg: 
     """
     spacing = rho_max * bracket_m / k  # px at full resolution
     need = max(1.0, spacing / cfg.coarse_spacing_px)
-    f = 2 ** math.ceil(math.log2(need) - 1e-9)
+    f = max(2 ** math.ceil(math.log2(need) - 1e-9), cfg.min_coarse_level)
     cap = max(1, window_px // max(cfg.min_level_px, stride))
     cap = 2 ** int(math.floor(math.log2(cap)))
     return int(min(f, cap))
@@ -152,6 +152,7 @@ def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: W
     rho = max_disparity_rate(ref_rpc, src_rpcs, ref_window, bracket.centre_m)
     f = coarse_level(rho, bracket.hi_m - bracket.lo_m, k, min(ref_window.width, ref_window.height), cfg, stride)
     record, out, step, centre, unreached = [], None, bracket.step_m(k), None, None
+    caches: dict[int, dict] = {}  # backbone features and monocular relief, once per level
     for j, level in enumerate(stage_levels(f)):
         ref_l, ref_w = level_view(ref_rpc, ref_window, level)
         srcs = [level_view(r, w, level) for r, w in zip(src_rpcs, src_windows)]
@@ -164,7 +165,8 @@ def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: W
             unreached = unreached_after(out, unreached, (ho, wo), cfg.reach_sigma_factor, 0.5 * k * step)
         out = model.run_stage(reduce(ref_image, level), imgs, ref_l, [s[0] for s in srcs], ref_w,
                               [s[1] for s in srcs], src_sizes, bracket, fusion, datum, device,
-                              ray_centre_m=centre, ray_step_m=step if j > 0 else None)
+                              ray_centre_m=centre, ray_step_m=step if j > 0 else None,
+                              image_cache=caches.setdefault(level, {}))
         record.append({"level": level, "step_m": float(step), "hypotheses": k,
                        "shape": list(out["height_rel_m"].shape)})
     out["sigma_m"], out["sigma_unreached_m"] = with_unreached(out["sigma_m"], out["fusion_weight"], unreached)

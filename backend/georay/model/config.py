@@ -78,6 +78,9 @@ class CascadeConfig:
         coarse_spacing_px: largest hypothesis spacing of the coarse stage, px of its level.
         fine_spacing_px: hypothesis spacing of a refinement stage, px of its level.
         min_level_px: smallest window side (px) a pyramid level may have; caps f.
+        min_coarse_level: smallest f (a power of two): 2 runs the coarse stage on images reduced
+            at least twice even where a full-resolution one would be fine enough, so that a window
+            costs about 1.25 full-resolution passes rather than 2 (1 = the level the spacing asks for).
         reach_sigma_factor: γ of the σ a refinement cannot reach (:func:`georay.model.cascade.
             unreached_variance_m2`): the previous stage's error is taken as N(0, (γ·σ_mv)²), and
             the part of it beyond the refinement's ± K·step/2 stays in σ. 0 = not counted (a
@@ -89,6 +92,7 @@ class CascadeConfig:
     fine_spacing_px: float = 1.0
     min_level_px: int = 32
     reach_sigma_factor: float = 0.0
+    min_coarse_level: int = 1
 
 
 @dataclass
@@ -161,6 +165,9 @@ class ModelConfig:
             raise BadInput("model.cascade: spacings must be positive and min_level_px at least 8")
         if not c.reach_sigma_factor >= 0:
             raise BadInput(f"model.cascade.reach_sigma_factor must be 0 or more, not {c.reach_sigma_factor}")
+        m = c.min_coarse_level
+        if not (isinstance(m, int) and m >= 1 and m & (m - 1) == 0):
+            raise BadInput(f"model.cascade.min_coarse_level must be a power of two (1, 2, 4, …), not {m!r}")
         parse_fusion(self.fusion)
         if self.datum not in DATUM_MODES:
             raise BadInput(f"datum mode must be one of {DATUM_MODES}, not {self.datum!r}")

@@ -209,12 +209,17 @@ class GeoRayModel(nn.Module):
         keys |= {n for n, _ in self.named_buffers() if n.startswith(prefixes)}
         return keys
 
-    def forward(self, batch: dict[str, torch.Tensor], fusion: str | None = None, datum: str | None = None):
+    def forward(self, batch: dict[str, torch.Tensor], fusion: str | None = None, datum: str | None = None,
+                image_cache: dict | None = None):
         """Raw outputs for training.
 
         Args:
             batch: see :func:`make_batch` (keys :data:`BATCH_KEYS`), on the model's device.
             fusion, datum: override the configured modes.
+            image_cache: a dict kept by the caller across passes over the same images (the
+                stages of a cascade at one pyramid level): what depends on the images alone —
+                the backbone features and the monocular branch — is computed once, stored in it
+                and read back, the same numbers (inference only).
 
         Returns:
             dict of tensors: ``height_m`` [B, Ho, Wo] float64 absolute (= h_centre_m + height_rel_m);
@@ -229,15 +234,21 @@ class GeoRayModel(nn.Module):
         datum = datum or self.cfg.datum
         if datum not in ("full", "anchor-only", "none"):
             raise ValueError(f"datum mode {datum!r}")
-        ref = standardise_image(batch["ref_image"])
-        src = batch["src_images"]
-        b, s = src.shape[:2]
-        src = standardise_image(src.flatten(0, 1)).view_as(src)
-        ref_feat = self.backbone(ref)
-        src_feat = self.backbone(src.flatten(0, 1))
-        src_feat = src_feat.view(b, s, *src_feat.shape[1:])
         k, ho, wo = batch["grid"].shape[2:5]
-        ref_feat = ref_feat[..., :ho, :wo]
+        if image_cache:
+            ref, ref_feat, src_feat, mono = (image_cache[n] for n in ("ref", "ref_feat", "src_feat", "mono"))
+        else:
+            ref = standardise_image(batch["ref_image"])
+            src = batch["src_images"]
+            b, s = src.shape[:2]
+            src = standardise_image(src.flatten(0, 1)).view_as(src)
+            ref_feat = self.backbone(ref)
+            src_feat = self.backbone(src.flatten(0, 1))
+            src_feat = src_feat.view(b, s, *src_feat.shape[1:])
+            ref_feat = ref_feat[..., :ho, :wo]
+            mono = self.mono(ref_feat, ref, batch["gsd_m"][:, 0])
+            if image_cache is not None:
+                image_cache.update(ref=ref, ref_feat=ref_feat, src_feat=src_feat, mono=mono)
 
         token = geometry_token(batch, ho, wo)
         tokens, visible = self.aggregator(ref_feat, src_feat, batch["grid"], batch["grid_valid"], token,
@@ -259,7 +270,7 @@ class GeoRayModel(nn.Module):
         h_mv = h_soft + dh
         valid = vis > 0.5
 
-        h_mono, sigma_mono, r_std, mono_scale = self.mono(ref_feat, ref, batch["gsd_m"][:, 0])
+        h_mono, sigma_mono, r_std, mono_scale = mono
         z_inv = torch.cat([masked_mean(ctx, valid), masked_mean(scal[:, 1:], valid), masked_mean(peak[:, None], valid),
                            (masked_mean(t_soft[:, None].square(), valid)
                             - masked_mean(t_soft[:, None], valid).square()).clamp_min(0).sqrt()], dim=1)
@@ -328,11 +339,13 @@ class GeoRayModel(nn.Module):
         return out
 
     def run_stage(self, ref_image, src_images, ref_rpc, src_rpcs, ref_window: Window, src_windows, sizes,
-                  bracket: Bracket, fusion, datum, device, ray_centre_m=None, ray_step_m=None) -> dict:
+                  bracket: Bracket, fusion, datum, device, ray_centre_m=None, ray_step_m=None,
+                  image_cache: dict | None = None) -> dict:
         """One pass of the network over one window (sources of one size, their own sizes in
         ``sizes``): the hypotheses spread over ``bracket``, or per ray around ``ray_centre_m``
         (m relative to the bracket centre) ``ray_step_m`` apart. Numpy outputs as :meth:`infer`'s,
-        plus ``h_mv_rel_m`` and ``height_rel_m`` (float64, relative to the bracket centre)."""
+        plus ``h_mv_rel_m`` and ``height_rel_m`` (float64, relative to the bracket centre).
+        ``image_cache``: see :meth:`forward` (one dict per set of images)."""
         geo = compute_ray_geometry(ref_rpc, src_rpcs, ref_window, src_windows, bracket, self.num_hypotheses,
                                    self.stride, ray_centre_m=ray_centre_m, ray_step_m=ray_step_m)
         for i, ((h_i, w_i), win) in enumerate(zip(sizes, src_windows)):
@@ -343,7 +356,7 @@ class GeoRayModel(nn.Module):
         was_training = self.training
         self.eval()
         try:
-            out = self.forward(batch, fusion=fusion, datum=datum)
+            out = self.forward(batch, fusion=fusion, datum=datum, image_cache=image_cache)
         finally:
             self.train(was_training)
         res = {k: out[k][0].cpu().numpy() for k in ("height_m", "sigma_m", "fusion_weight", "h_mono_m", "valid",
