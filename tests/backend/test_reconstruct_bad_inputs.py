@@ -81,6 +81,12 @@ def test_a_band_below_one_is_refused(tmp_path, capsys):
     _refused_early(code, events, "--band 0")
 
 
+def test_fewer_than_one_worker_is_refused(tmp_path, capsys):
+    code, events = _run(_reconstruct(IMAGES, tmp_path, "--workers", "0"), capsys)
+    _refused_early(code, events, "--workers 0", "1 or more")
+    assert list(tmp_path.iterdir()) == []
+
+
 # --- the RPCs alone -------------------------------------------------------------------------------
 
 def test_a_resolution_far_coarser_than_the_gsd_is_refused_before_the_sweep(tmp_path, capsys):

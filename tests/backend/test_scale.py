@@ -35,7 +35,7 @@ def _job(scene, out, **kw):
 @pytest.fixture(scope="module")
 def single(scene, tmp_path_factory):
     out = tmp_path_factory.mktemp("single")
-    res = reconstruct(_job(scene, out), Reporter("quiet"))
+    res = reconstruct(_job(scene, out, workers=1), Reporter("quiet"))
     with rasterio.open(out / "dsm.tif") as ds:
         return res, ds.read(1, masked=True)
 
@@ -47,6 +47,16 @@ def test_single_process_streams_blocks(single):
     n_blocks = -(-res["width"] // BLOCK) * -(-res["height"] // BLOCK)
     assert res["peak_open_blocks"] < n_blocks
     assert res["coverage"] > 0.95 and dsm.count() > 0.5 * dsm.size
+
+
+def test_windows_on_two_threads_give_the_same_bits_as_one_at_a_time(scene, single, tmp_path):
+    res, dsm = single
+    assert res["threads"] == 1
+    out = reconstruct(_job(scene, tmp_path, workers=2), Reporter("quiet"))
+    assert out["scheduler"] == "in-process" and out["threads"] == 2 and out["windows"] == res["windows"]
+    with rasterio.open(tmp_path / "dsm.tif") as ds:
+        other = ds.read(1, masked=True)
+    assert (other.mask == dsm.mask).all() and np.array_equal(other.filled(0), dsm.filled(0))
 
 
 def test_local_cluster_matches_single_process(scene, single, tmp_path):

@@ -46,7 +46,8 @@ def add_arguments(p):
                    help="where windows run: in-process (default), threads, local (a Dask LocalCluster) or "
                         "tcp://HOST:PORT (an existing Dask cluster)")
     p.add_argument("--workers", type=int, default=d("workers"),
-                   help="workers of --scheduler local/threads (default: cores)")
+                   help="workers of --scheduler local/threads; in-process on a CPU, windows run side by side on "
+                   "this many threads (default: cores)")
     p.add_argument("--out-dsm", required=True, help="output DSM GeoTIFF")
     p.add_argument("--out-sigma", required=True, help="output sigma GeoTIFF")
     p.add_argument("--out-next-view", metavar="PATH", default=d("out_next_view"),

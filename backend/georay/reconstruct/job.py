@@ -44,7 +44,8 @@ class ReconstructJob:
         sweep_steps: height hypotheses per stage of the plane-sweep baseline (it searches coarse to
             fine like the network's cascade, :mod:`georay.reconstruct.sweep_cascade`).
         scheduler: None (in-process), ``threads``, ``local`` or ``tcp://host:port`` (Dask).
-        workers: workers of ``threads`` / ``local``; None = the CPU cores.
+        workers: workers of ``threads`` / ``local``, or in-process on a CPU the threads that run
+            windows side by side; None = the CPU cores (in-process on a GPU: one window at a time).
         extra_tags: further GeoTIFF tags for every output.
     """
 
@@ -127,6 +128,8 @@ def _check_numbers(job: ReconstructJob) -> None:
     if job.window_px < MIN_WINDOW_PX or job.overlap_px < 0 or job.overlap_px >= job.window_px // 2:
         raise BadInput(f"--window {job.window_px} / --overlap {job.overlap_px}: need window ≥ {MIN_WINDOW_PX} "
                        "and 0 ≤ overlap < window / 2")
+    if job.workers is not None and job.workers < 1:
+        raise BadInput(f"--workers {job.workers}: give 1 or more (or leave it out for one per CPU core)")
 
 
 def model_file(model: str | None) -> Path:

@@ -23,6 +23,7 @@ evaluation and tests (:mod:`georay.reconstruct.estimators`).
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -105,7 +106,7 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
     tags = product_tags(job, estimator, ref.path, bracket, pointing)
     with output_rasters(job.out_dsm, job.out_sigma, grid, tags, job.out_next_view) as (dsm_ds, sig_ds, gain_ds):
         writer = BlockWriter(dsm_ds, sig_ds, grid, region, plan.expected, job.vertical_datum, gain_ds)
-        stats = execute(plan.tasks, plan.blocks, writer, job.scheduler, job.workers, reporter)
+        stats = execute(plan.tasks, plan.blocks, writer, job.scheduler, _workers(job, estimator), reporter)
         writer.close()
         _require_heights(writer)
         reporter.progress(0.96, "overviews")
@@ -120,6 +121,13 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
         "reference_window": list(window), "vertical_datum": job.vertical_datum, "band": job.band,
         "warnings": warnings, **stats, **({"next_view_gain": str(job.out_next_view)} if job.out_next_view else {}),
     }
+
+
+def _workers(job: ReconstructJob, estimator) -> int | None:
+    """Workers of the scheduler; in-process on a CPU, windows side by side on every core."""
+    if job.scheduler or job.workers:
+        return job.workers
+    return (os.cpu_count() or 1) if str(estimator.device) == "cpu" else 1
 
 
 def _open_views(job: ReconstructJob, reporter) -> list[View]:

@@ -42,11 +42,14 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
         blocks: task index → the output blocks it touches.
         writer: receives every result.
         scheduler: None (in-process), ``threads``, ``local`` or a scheduler address.
-        workers: workers of ``threads`` / ``local``; None = the CPU cores.
+        workers: workers of ``threads`` / ``local`` (None = the CPU cores); in-process, the
+            threads that run windows side by side (None or 1: one window at a time, with torch's
+            own threads).
         reporter: progress goes from ``start`` to ``end`` as windows finish.
 
     Returns:
-        ``windows``, ``window_seconds`` (one per window), ``scheduler`` and, on Dask, ``workers``.
+        ``windows``, ``window_seconds`` (one per window), ``scheduler`` and, in-process, ``threads``
+        or, on Dask, ``workers``.
     """
     stats = {"windows": len(tasks), "window_seconds": [], "scheduler": scheduler or "in-process"}
 
@@ -56,8 +59,13 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
         reporter.progress(start + (end - start) * done / len(tasks), f"inference {done}/{len(tasks)}")
 
     if not scheduler:
-        for i, task in enumerate(tasks):
-            take(i + 1, run_window(task))
+        threads = max(1, min(workers or 1, len(tasks)))
+        stats["threads"] = threads
+        if threads == 1:
+            for i, task in enumerate(tasks):
+                take(i + 1, run_window(task))
+        else:
+            _run_on_threads(tasks, take, threads)
         return stats
     client = _client(scheduler, workers)
     try:
@@ -68,6 +76,34 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
         if cluster is not None and scheduler in ("threads", "local"):
             cluster.close()
     return stats
+
+
+def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
+    """Windows on ``threads`` threads of this process, one torch thread each (one model in memory).
+
+    A window's many small tensor operations use a second core poorly; two windows at once use it
+    fully. At most two windows per thread are in flight, and results reach the writer in task
+    order, so the output does not depend on which thread finished first.
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:  # OpenMP's thread count is a per-thread setting: each pool thread sets its own
+        with ThreadPoolExecutor(threads, thread_name_prefix="georay-window",
+                                initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            queue, in_flight, done = list(tasks), deque(), 0
+            while queue or in_flight:
+                while queue and len(in_flight) < 2 * threads:
+                    in_flight.append(pool.submit(run_window, queue.pop(0)))
+                res = in_flight.popleft().result()
+                done += 1
+                take(done, res)
+    finally:
+        torch.set_num_threads(before)
 
 
 def _run_on_dask(client, tasks: list[WindowTask], take, reporter) -> int:
