@@ -32,13 +32,9 @@ change. History:
   weighted up; chosen on the same validation tiles) and σ recalibrated on them with the pointing term
   (σ' = √(σ² + (0.45 px·m)²), m the window's height per pixel of disparity; the scale kept ≥ 1): new
   weights, new sums; the grid is the same;
-- the coarse stage runs on images reduced at least twice (``cascade.min_coarse_level`` 2: a window
-  costs about 1.25 full-resolution passes instead of 2 where the bracket is narrow; validation seeds
-  8000–8009, Abs. MAE L1 0.754 → 0.768, L2 1.087 → 1.084, L4 2.463 → 2.443, L5 2.097 → 2.102 m), and the
-  stages of one level share their backbone features (the same numbers); windows run side by side on
-  the cores, each with one torch thread, their results written in window order (the same bits as one
-  at a time, tested in test_scale.py): the same sums (this scene's windows run their coarse stage
-  at level 2 or coarser already).
+- the stages of one pyramid level share their backbone features and monocular relief (the same
+  numbers), and windows run side by side on the cores, each with one torch thread, their results
+  written in window order (the same bits as one at a time, tested in test_scale.py): the same sums.
 """
 
 import hashlib
