@@ -7,6 +7,7 @@ worker lost mid-run only delays its window.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 from georay.errors import BadInput
@@ -67,6 +68,8 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
         else:
             _run_on_threads(tasks, take, threads)
         return stats
+    if scheduler in ("threads", "local"):  # one torch thread per task thread: the cores are the workers'
+        tasks = [dataclasses.replace(t, torch_threads=1) for t in tasks]
     client = _client(scheduler, workers)
     try:
         stats["workers"] = _run_on_dask(client, tasks, take, reporter)
