@@ -33,6 +33,7 @@ class Job:
         cars_initial_elevation_m: flat initial elevation for CARS (metres), None: the reference
             view's RPC HEIGHT_OFF.
         cars_resolutions: CARS's epipolar resolutions, coarse to fine (None: its default, 4 then 1).
+        model: GeoRay's model file (None: the embedded default).
     """
 
     images: list
@@ -43,6 +44,7 @@ class Job:
     timeout_s: float = 3600.0
     cars_initial_elevation_m: float | None = None
     cars_resolutions: list | None = None
+    model: str | None = None
 
 
 def _threads_env(cores: int) -> dict:
@@ -57,13 +59,19 @@ def _result(measured: dict, dsm: Path, config) -> dict:
 
 
 def run_georay(job: Job) -> dict:
-    """GeoRay: ``georay reconstruct`` with the embedded default model, in-process, on the CPU."""
+    """GeoRay: ``georay reconstruct`` with the embedded default model (or ``job.model``), in-process, on the CPU."""
     job.workdir.mkdir(parents=True, exist_ok=True)
     dsm, sigma = job.workdir / "dsm.tif", job.workdir / "sigma.tif"
-    args = ["--resolution", str(job.resolution_m), "--device", "cpu"]
+    args = ["--resolution", str(job.resolution_m), "--device", "cpu", "--workers", str(job.cores)]
+    if job.model:
+        args += ["--model", str(job.model)]
     cmd = [ROOT / ".venv" / "bin" / "python", "-m", "georay", "reconstruct", "--progress", "json",
            "--images", *job.images, *args, "--out-dsm", dsm, "--out-sigma", sigma]
-    measured = run_measured(cmd, job.workdir / "log.txt", env=_threads_env(job.cores), timeout_s=job.timeout_s)
+    env = _threads_env(job.cores)
+    # GeoRay keeps numpy's BLAS at one thread (georay/__init__.py); more threads there fight the
+    # windows' own threads (measured: 40 % slower with OPENBLAS_NUM_THREADS=2 on 2 cores)
+    env.pop("OPENBLAS_NUM_THREADS")
+    measured = run_measured(cmd, job.workdir / "log.txt", env=env, timeout_s=job.timeout_s)
     return _result(measured, dsm, {"args": args, "threads": job.cores})
 
 
