@@ -137,7 +137,7 @@ def test_the_image_cache_gives_the_numbers_of_a_fresh_pass(model, scene):
     with torch.no_grad():
         fresh = model(batch)
         first, again = model(batch, image_cache=cache), model(batch, image_cache=cache)
-    assert set(cache) == {"ref", "ref_feat", "src_feat", "mono"}
+    assert set(cache) == {"ref_feat", "src_feat", "mono"}
     for key in ("height_m", "sigma_m", "h_mono_m", "sigma_mono_m", "z_inv"):
         assert torch.equal(fresh[key], first[key]) and torch.equal(fresh[key], again[key]), key
     # what the cache holds is what the pass used: a different cached relief changes the result

@@ -235,20 +235,7 @@ class GeoRayModel(nn.Module):
         if datum not in ("full", "anchor-only", "none"):
             raise ValueError(f"datum mode {datum!r}")
         k, ho, wo = batch["grid"].shape[2:5]
-        if image_cache:
-            ref, ref_feat, src_feat, mono = (image_cache[n] for n in ("ref", "ref_feat", "src_feat", "mono"))
-        else:
-            ref = standardise_image(batch["ref_image"])
-            src = batch["src_images"]
-            b, s = src.shape[:2]
-            src = standardise_image(src.flatten(0, 1)).view_as(src)
-            ref_feat = self.backbone(ref)
-            src_feat = self.backbone(src.flatten(0, 1))
-            src_feat = src_feat.view(b, s, *src_feat.shape[1:])
-            ref_feat = ref_feat[..., :ho, :wo]
-            mono = self.mono(ref_feat, ref, batch["gsd_m"][:, 0])
-            if image_cache is not None:
-                image_cache.update(ref=ref, ref_feat=ref_feat, src_feat=src_feat, mono=mono)
+        ref_feat, src_feat, mono = self.image_features(batch, ho, wo, image_cache)
 
         token = geometry_token(batch, ho, wo)
         tokens, visible = self.aggregator(ref_feat, src_feat, batch["grid"], batch["grid_valid"], token,
@@ -296,6 +283,24 @@ class GeoRayModel(nn.Module):
             "datum_rel_m": d, "anchor_m": anchor, "datum_residual_m": residual, "mono_scale_m": mono_scale,
             "z_inv": z_inv, "geometry_token": token,
         }
+
+    def image_features(self, batch: dict[str, torch.Tensor], ho: int, wo: int, image_cache: dict | None = None):
+        """What depends on the images alone: (reference features [B, C, Ho, Wo], source features
+        [B, S, C, Hf, Wf], the monocular branch's outputs), from ``image_cache`` when it holds
+        them (see :meth:`forward`), else computed (and stored there when it is a dict)."""
+        if image_cache:
+            return image_cache["ref_feat"], image_cache["src_feat"], image_cache["mono"]
+        ref = standardise_image(batch["ref_image"])
+        src = batch["src_images"]
+        b, s = src.shape[:2]
+        src = standardise_image(src.flatten(0, 1)).view_as(src)
+        ref_feat = self.backbone(ref)[..., :ho, :wo]
+        src_feat = self.backbone(src.flatten(0, 1))
+        src_feat = src_feat.view(b, s, *src_feat.shape[1:])
+        mono = self.mono(ref_feat, ref, batch["gsd_m"][:, 0])
+        if image_cache is not None:
+            image_cache.update(ref_feat=ref_feat, src_feat=src_feat, mono=mono)
+        return ref_feat, src_feat, mono
 
     @torch.inference_mode()
     def infer(self, ref_image, src_images, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
