@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections import deque
 
 from georay.errors import BadInput
 from georay.reconstruct.worker import WindowTask, run_window
@@ -88,7 +89,6 @@ def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
     fully. At most two windows per thread are in flight, and results reach the writer in task
     order, so the output does not depend on which thread finished first.
     """
-    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
     import torch
@@ -98,10 +98,10 @@ def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
     try:  # OpenMP's thread count is a per-thread setting: each pool thread sets its own
         with ThreadPoolExecutor(threads, thread_name_prefix="georay-window",
                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            queue, in_flight, done = list(tasks), deque(), 0
+            queue, in_flight, done = deque(tasks), deque(), 0
             while queue or in_flight:
                 while queue and len(in_flight) < 2 * threads:
-                    in_flight.append(pool.submit(run_window, queue.pop(0)))
+                    in_flight.append(pool.submit(run_window, queue.popleft()))
                 res = in_flight.popleft().result()
                 done += 1
                 take(done, res)
@@ -115,10 +115,10 @@ def _run_on_dask(client, tasks: list[WindowTask], take, reporter) -> int:
 
     n_workers = max(1, len(client.scheduler_info()["workers"]))
     reporter.log(f"Dask scheduler {client.scheduler.address} with {n_workers} worker(s)")
-    queue = list(tasks)
+    queue = deque(tasks)
     in_flight = as_completed()
     for _ in range(min(len(queue), 2 * n_workers)):
-        in_flight.add(client.submit(run_window, queue.pop(0), retries=RETRIES, pure=False))
+        in_flight.add(client.submit(run_window, queue.popleft(), retries=RETRIES, pure=False))
     done = 0
     for fut in in_flight:
         res = fut.result()
@@ -126,5 +126,5 @@ def _run_on_dask(client, tasks: list[WindowTask], take, reporter) -> int:
         done += 1
         take(done, res)
         if queue:
-            in_flight.add(client.submit(run_window, queue.pop(0), retries=RETRIES, pure=False))
+            in_flight.add(client.submit(run_window, queue.popleft(), retries=RETRIES, pure=False))
     return n_workers
