@@ -1,5 +1,7 @@
 """Height bracket sweep, relative pointing correction and rasterisation on the real pair."""
 
+import warnings
+
 import numpy as np
 import pytest
 import rasterio
@@ -90,6 +92,21 @@ def test_rays_cut_at_a_flat_surface_fill_the_grid(pair):
     dsm, sig = fill_small_gaps(*splat_points(grid, px, py, h, np.full_like(h, 0.5)), 3.0)
     assert np.isfinite(dsm).mean() > 0.99
     np.testing.assert_allclose(dsm[np.isfinite(dsm)], 2300.0)
+
+
+def test_gap_filling_adds_the_local_spread_and_warns_from_no_thread():
+    # a hole of one cell amid heights 10 and 14: filled, its σ the neighbours' plus half their spread;
+    # an all-empty corner stays empty. No "All-NaN slice" warning: in a reconstruction this runs in
+    # worker threads, where a warning filter cannot be set for one thread alone
+    dsm = np.full((6, 6), np.nan, np.float32)
+    dsm[:3, :3] = [[10, 10, 10], [10, np.nan, 14], [14, 14, 14]]
+    sigma = np.where(np.isfinite(dsm), 0.5, np.nan).astype(np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out, sig = fill_small_gaps(dsm, sigma, 1.5)
+    assert np.isfinite(out[1, 1]) and 10 <= out[1, 1] <= 14
+    assert sig[1, 1] == pytest.approx(0.5 + 2.0)
+    assert np.isnan(out[5, 5]) and np.isnan(sig[5, 5])
 
 
 def test_bad_resolution():

@@ -61,14 +61,16 @@ def fill_small_gaps(dsm: np.ndarray, sigma: np.ndarray, max_distance_px: float =
 
 
 def _local_spread(a: np.ndarray) -> np.ndarray:
-    """Half the max − min height in each 3×3 neighbourhood (NaN-aware)."""
+    """Half the max − min height in each 3×3 neighbourhood (NaN-aware; NaN where all nine are NaN).
+
+    Without np.nanmax: its "All-NaN slice" warning cannot be silenced from the worker threads of a
+    reconstruction (``warnings.catch_warnings`` changes one process-wide filter list, not the thread's).
+    """
     from numpy.lib.stride_tricks import sliding_window_view
 
     p = np.pad(a, 1, constant_values=np.nan)
-    win = sliding_window_view(p, (3, 3))
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return 0.5 * (np.nanmax(win, axis=(-1, -2)) - np.nanmin(win, axis=(-1, -2)))
+    known = np.isfinite(p)
+    high = sliding_window_view(np.where(known, p, -np.inf), (3, 3)).max(axis=(-1, -2))
+    low = sliding_window_view(np.where(known, p, np.inf), (3, 3)).min(axis=(-1, -2))
+    seen = sliding_window_view(known, (3, 3)).any(axis=(-1, -2))
+    return np.where(seen, 0.5 * (high - np.where(seen, low, 0.0)), np.nan)
