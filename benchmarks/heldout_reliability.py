@@ -4,7 +4,10 @@ Reads the k = 0 DSMs and σ rasters an evaluation wrote (``georay evaluate --out
 <method>/dsm.tif`` and ``sigma.tif``, the truth in ``E/tiles/<tier>_<seed>/truth_eval.tif``), σ as the
 product wrote it (calibrated), and prints per tier the tile-mean share of |DSM − truth| within ±z·σ at
 each level of the reliability diagram (:data:`georay.evaluation.uncertainty.RELIABILITY_LEVELS`) and the
-largest distance from nominal. Only scores: nothing is fitted on these tiles.
+largest distance from nominal, with each level's 95 % tile-bootstrap interval: at k = 0 a tile's coverage
+is set mostly by its own datum error (one number per tile), so on ten tiles a tier's coverage is known to
+about ±10 points, and the table says at how many levels the nominal share lies inside the interval. Only
+scores: nothing is fitted on these tiles.
 
     .venv/bin/python benchmarks/heldout_reliability.py --eval runs/eval_d_P1 runs/eval_d_P2 --out runs/reliability_d.json
 """
@@ -27,8 +30,27 @@ def tiles_of(evals: list[Path], method: str):
                 yield rec.name.split("_")[0], ev / "tiles" / rec.name, out / "dsm.tif", out / "sigma.tif"
 
 
+def tier_reliability(errors: list[np.ndarray], sigmas: list[np.ndarray], levels=None) -> dict:
+    """Coverage of ±z·σ of one tier's tiles at each level: the tile mean, its 95 % tile-bootstrap interval,
+    the largest distance from nominal (points) and the number of levels whose nominal share lies inside
+    the interval."""
+    from georay.evaluation.calibration import coverage
+    from georay.evaluation.summary import bootstrap_mean
+    from georay.evaluation.uncertainty import RELIABILITY_LEVELS
+
+    levels = RELIABILITY_LEVELS if levels is None else levels
+    per_tile = [coverage([e], [s], 1.0, 0.0, levels=levels) for e, s in zip(errors, sigmas)]
+    cov, interval = {}, {}
+    for q in levels:
+        cov[f"{q:g}"], interval[f"{q:g}"] = bootstrap_mean(np.array([t[f"{q:g}"] for t in per_tile]))
+    worst = max(abs(cov[f"{q:g}"] - q) for q in levels)
+    inside = sum(interval[f"{q:g}"][0] <= q <= interval[f"{q:g}"][1] for q in levels)
+    return {"tiles": len(errors), "coverage": cov, "interval": interval, "worst_points": 100 * worst,
+            "levels_inside": int(inside)}
+
+
 def main(argv=None) -> dict:
-    from georay.evaluation.calibration import coverage_by_group, sample_errors
+    from georay.evaluation.calibration import sample_errors
     from georay.evaluation.uncertainty import RELIABILITY_LEVELS
     from georay.synth.tiers import HELD_OUT_SEED
 
@@ -49,14 +71,16 @@ def main(argv=None) -> dict:
         groups.append(tier)
     if not errors:
         raise SystemExit(f"no reconstructed tiles under {', '.join(map(str, args.eval))}")
-    out = coverage_by_group(errors, sigmas, groups, 1.0, 0.0, levels=RELIABILITY_LEVELS)
     table = {}
-    for tier, cov in sorted(out["groups"].items()):
-        worst = max(abs(cov[f"{q:g}"] - q) for q in RELIABILITY_LEVELS)
-        table[tier] = {"tiles": groups.count(tier), "coverage": cov, "worst_points": 100 * worst}
-        cells = " ".join(f"{100 * cov[f'{q:g}']:.0f}" for q in (0.1, 0.3, 0.5, 0.7, 0.9, 0.95, 0.99))
-        print(f"{tier} ({groups.count(tier)} tiles): at 10/30/50/70/90/95/99 %: {cells}; "
-              f"worst {100 * worst:.1f} points", flush=True)
+    for tier in sorted(set(groups)):
+        part = [(e, s) for e, s, g in zip(errors, sigmas, groups) if g == tier]
+        table[tier] = tier_reliability([e for e, _ in part], [s for _, s in part])
+        cov, worst = table[tier]["coverage"], table[tier]["worst_points"]
+        cells = " ".join(f"{100 * cov[f'{q:g}']:.0f} [{100 * table[tier]['interval'][f'{q:g}'][0]:.0f}, "
+                         f"{100 * table[tier]['interval'][f'{q:g}'][1]:.0f}]" for q in (0.1, 0.5, 0.683, 0.9, 0.95, 0.99))
+        print(f"{tier} ({len(part)} tiles): at 10/50/68.3/90/95/99 %: {cells}; worst {worst:.1f} points; nominal "
+              f"inside the tile-bootstrap interval at {table[tier]['levels_inside']} of {len(RELIABILITY_LEVELS)} "
+              f"levels", flush=True)
     if args.out:
         args.out.write_text(json.dumps({"evals": [str(e) for e in args.eval], "method": args.method,
                                         "levels": list(RELIABILITY_LEVELS), "tiers": table}, indent=1))
