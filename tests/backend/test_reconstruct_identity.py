@@ -34,7 +34,12 @@ change. History:
   weights, new sums; the grid is the same;
 - the stages of one pyramid level share their backbone features and monocular relief (the same
   numbers), and windows run side by side on the cores, each with one torch thread, their results
-  written in window order (the same bits as one at a time, tested in test_scale.py): the same sums.
+  written in window order (the same bits as one at a time, tested in test_scale.py): the same sums;
+- the coarse stage on images reduced at least twice (``cascade.min_coarse_level`` 2; validation seeds
+  8000–8009: Abs. MAE L1 0.754 → 0.768, L2 1.087 → 1.084, L4 2.463 → 2.443, L5 2.097 → 2.102 m; the
+  Pleiades pair's windows 1.64 → 1.06 s) and σ recalibrated for it on the same 50 tiles (σ' = √(σ² +
+  0.05² + (0.40 px·m)²), was √(σ² + (0.45 px·m)²)): this scene's windows already ran their coarse stage
+  reduced, so only the σ sum changes.
 """
 
 import hashlib
@@ -48,7 +53,7 @@ from georay.synth import make_scene
 
 SHA256 = {
     "dsm": "f3b2a074cde5f3fbdcba0d84b7c074148c055ed5a39c154b6f0d48eb189c28b0",
-    "sigma": "bf8c6d6fd506b09bccd3dd9cb5e354a68660eae7ecddbab8a3d31720a0d2dedc",
+    "sigma": "0ca4cf40ed0dcc921ca79c37f9c514464c9b2fb590d498daae0fd106ff6eaf16",
 }
 SHAPE = (280, 303)
 
