@@ -77,8 +77,8 @@ def main(argv=None) -> dict:
         table[tier] = tier_reliability([e for e, _ in part], [s for _, s in part])
         cov, worst = table[tier]["coverage"], table[tier]["worst_points"]
         cells = " ".join(f"{100 * cov[f'{q:g}']:.0f} [{100 * table[tier]['interval'][f'{q:g}'][0]:.0f}, "
-                         f"{100 * table[tier]['interval'][f'{q:g}'][1]:.0f}]" for q in (0.1, 0.5, 0.683, 0.9, 0.95, 0.99))
-        print(f"{tier} ({len(part)} tiles): at 10/50/68.3/90/95/99 %: {cells}; worst {worst:.1f} points; nominal "
+                         f"{100 * table[tier]['interval'][f'{q:g}'][1]:.0f}]" for q in (0.1, 0.5, 0.7, 0.9, 0.95, 0.99))
+        print(f"{tier} ({len(part)} tiles): at 10/50/70/90/95/99 %: {cells}; worst {worst:.1f} points; nominal "
               f"inside the tile-bootstrap interval at {table[tier]['levels_inside']} of {len(RELIABILITY_LEVELS)} "
               f"levels", flush=True)
     if args.out:

@@ -137,7 +137,8 @@ def main(argv=None):
         res["inputs"]["Pleiades pair"] = run_input("pleiades", [PLEIADES / "img_01.tif", PLEIADES / "img_02.tif"],
                                                    PLEIADES_GSD_M, PLEIADES_EPSG, out, args, repeat=args.repeat)
     name = f"synthetic {SCENE_TIER} {SCENE_SIDE}² px, {SCENE_VIEWS} views"
-    images, scene = synthetic_scene(out / "scenes" / f"{SCENE_TIER}_{SCENE_SIDE}", SCENE_SIDE)
+    if {"synthetic", "memory"} & set(args.only):  # the scene is made only when a part runs on it
+        images, scene = synthetic_scene(out / "scenes" / f"{SCENE_TIER}_{SCENE_SIDE}", SCENE_SIDE)
     if "synthetic" in args.only:
         res["inputs"][name] = run_input(f"{SCENE_TIER}_{SCENE_SIDE}", images, scene["gsd_m"], scene["utm_epsg"], out,
                                         args, repeat=args.repeat)
