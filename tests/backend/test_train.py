@@ -46,6 +46,13 @@ def test_config_uses_the_seed_loss_weights_and_refuses_unknown_keys(tiles, tmp_p
         TrainConfig.from_dict({"sampler": {"crop": 3}})
 
 
+#: settings of the shipped model that differ from its last training stage's configuration: inference-only
+#: search settings set after training. The coarse stage on images reduced at least twice (the training
+#: sampler draws its coarse levels with level 1 allowed, as stage D was trained); BENCHMARKS.md, "The
+#: coarse stage on reduced images ships"
+AFTER_TRAINING = {"cascade": {"min_coarse_level": 2}}
+
+
 @pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
                                   "embedded_default_stage2.json", "transfer_stage_a.json", "transfer_stage_b.json",
                                   "transfer_stage_c.json", "transfer_stage_d.json"])
@@ -65,8 +72,12 @@ def test_shipped_configs_build_their_models(name, tmp_path):
 
         shipped, built = read_checkpoint(default_model_path())[0], ModelConfig.from_dict(cfg.model)
         assert shipped.weights_layout() == built.weights_layout()  # each stage goes on from the one before
-        if name == "transfer_stage_d.json":  # the last stage: the shipped model is what it builds
-            assert shipped.to_dict() == built.to_dict()
+        if name == "transfer_stage_d.json":  # the last stage: the shipped model is what it builds, with the
+            # search settings changed after its training, each chosen on validation and named here
+            expected = built.to_dict()
+            for part, values in AFTER_TRAINING.items():
+                expected[part] = dict(expected[part], **values)
+            assert shipped.to_dict() == expected
         if name.startswith("transfer_stage"):  # with the cascade, every stage of it, 2-4 views
             assert built.cascade.enabled and cfg.sampler["refine_p"] > 0 and cfg.sampler["views"][0] == 2
 
