@@ -73,4 +73,4 @@ def _local_spread(a: np.ndarray) -> np.ndarray:
     high = sliding_window_view(np.where(known, p, -np.inf), (3, 3)).max(axis=(-1, -2))
     low = sliding_window_view(np.where(known, p, np.inf), (3, 3)).min(axis=(-1, -2))
     seen = sliding_window_view(known, (3, 3)).any(axis=(-1, -2))
-    return np.where(seen, 0.5 * (high - np.where(seen, low, 0.0)), np.nan)
+    return np.where(seen, 0.5 * (high - low), np.nan)  # unseen: −inf − inf, no warning, replaced

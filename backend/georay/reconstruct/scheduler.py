@@ -66,11 +66,12 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
         if threads == 1:
             for i, task in enumerate(tasks):
                 take(i + 1, run_window(task))
-        else:
-            _run_on_threads(tasks, take, threads)
-        return stats
-    if scheduler in ("threads", "local"):  # one torch thread per task thread: the cores are the workers'
+            return stats
+    if scheduler in (None, "threads", "local"):  # windows side by side: one torch thread each, the cores are theirs
         tasks = [dataclasses.replace(t, torch_threads=1) for t in tasks]
+    if not scheduler:
+        _run_on_threads(tasks, take, threads)
+        return stats
     client = _client(scheduler, workers)
     try:
         stats["workers"] = _run_on_dask(client, tasks, take, reporter)
@@ -83,7 +84,8 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
 
 
 def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
-    """Windows on ``threads`` threads of this process, one torch thread each (one model in memory).
+    """Windows on ``threads`` threads of this process (one model in memory; each task sets its
+    thread's torch threads, ``WindowTask.torch_threads``).
 
     A window's many small tensor operations use a second core poorly; two windows at once use it
     fully. At most two windows per thread are in flight, and results reach the writer in task
@@ -94,10 +96,8 @@ def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
     import torch
 
     before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:  # OpenMP's thread count is a per-thread setting: each pool thread sets its own
-        with ThreadPoolExecutor(threads, thread_name_prefix="georay-window",
-                                initializer=torch.set_num_threads, initargs=(1,)) as pool:
+    try:  # the caller's torch threads as they were, whatever the tasks set
+        with ThreadPoolExecutor(threads, thread_name_prefix="georay-window") as pool:
             queue, in_flight, done = deque(tasks), deque(), 0
             while queue or in_flight:
                 while queue and len(in_flight) < 2 * threads:
