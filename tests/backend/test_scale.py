@@ -104,3 +104,37 @@ def test_a_worker_killed_mid_run_still_gives_the_full_result(scene, single, tmp_
     with rasterio.open(tmp_path / "dsm.tif") as ds:
         other = ds.read(1, masked=True)
     assert (other.mask == dsm.mask).all() and np.abs(other - dsm).max() < 1e-3
+
+
+
+_KEEP_THREADS = """
+import sys
+import torch  # first: which OpenMP runtime torch's threads use depends on what loaded before it
+torch.set_num_threads(3)
+from georay.progress import Reporter
+from georay.reconstruct import ReconstructJob, reconstruct
+scene, out, scheduler = sys.argv[1], sys.argv[2], sys.argv[3] or None
+job = ReconstructJob(images=[f"{scene}/view_0.tif", f"{scene}/view_1.tif"], out_dsm=f"{out}/dsm.tif",
+                     out_sigma=f"{out}/sigma.tif", estimator="sweep", sweep_steps=16, window_px=128,
+                     overlap_px=32, scheduler=scheduler, workers=2)
+res = reconstruct(job, Reporter("quiet"))
+print(res["windows"], torch.get_num_threads())
+"""
+
+
+@pytest.mark.parametrize("scheduler", ["", "threads"])
+def test_windows_side_by_side_leave_the_callers_torch_threads_as_they_were(scheduler, tmp_path):
+    """Each window task sets one torch thread for itself; the caller (a long-lived backend) keeps its own count.
+
+    In a process of its own that loads torch first: there torch's thread count is one for the whole
+    process, so a task's setting reaches the caller unless the scheduler puts it back.
+    """
+    import subprocess
+    import sys
+
+    make_scene("L1", 4243, 256, 2, tmp_path / "scene")
+    run = subprocess.run([sys.executable, "-c", _KEEP_THREADS, str(tmp_path / "scene"), str(tmp_path), scheduler],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    windows, after = (int(v) for v in run.stdout.split()[-2:])
+    assert windows >= 4 and after == 3

@@ -7,6 +7,7 @@ worker lost mid-run only delays its window.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from collections import deque
@@ -70,17 +71,31 @@ def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, schedule
     if scheduler in (None, "threads", "local"):  # windows side by side: one torch thread each, the cores are theirs
         tasks = [dataclasses.replace(t, torch_threads=1) for t in tasks]
     if not scheduler:
-        _run_on_threads(tasks, take, threads)
+        with _callers_torch_threads():
+            _run_on_threads(tasks, take, threads)
         return stats
     client = _client(scheduler, workers)
-    try:
-        stats["workers"] = _run_on_dask(client, tasks, take, reporter)
+    try:  # the "threads" cluster's tasks run in this process: they too leave its torch threads as they were
+        with _callers_torch_threads():
+            stats["workers"] = _run_on_dask(client, tasks, take, reporter)
     finally:
         cluster = getattr(client, "cluster", None)
         client.close()
         if cluster is not None and scheduler in ("threads", "local"):
             cluster.close()
     return stats
+
+
+@contextlib.contextmanager
+def _callers_torch_threads():
+    """The calling process's torch threads as they were before, whatever its window tasks set."""
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
@@ -93,20 +108,14 @@ def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    import torch
-
-    before = torch.get_num_threads()
-    try:  # the caller's torch threads as they were, whatever the tasks set
-        with ThreadPoolExecutor(threads, thread_name_prefix="georay-window") as pool:
-            queue, in_flight, done = deque(tasks), deque(), 0
-            while queue or in_flight:
-                while queue and len(in_flight) < 2 * threads:
-                    in_flight.append(pool.submit(run_window, queue.popleft()))
-                res = in_flight.popleft().result()
-                done += 1
-                take(done, res)
-    finally:
-        torch.set_num_threads(before)
+    with ThreadPoolExecutor(threads, thread_name_prefix="georay-window") as pool:
+        queue, in_flight, done = deque(tasks), deque(), 0
+        while queue or in_flight:
+            while queue and len(in_flight) < 2 * threads:
+                in_flight.append(pool.submit(run_window, queue.popleft()))
+            res = in_flight.popleft().result()
+            done += 1
+            take(done, res)
 
 
 def _run_on_dask(client, tasks: list[WindowTask], take, reporter) -> int:
