@@ -51,12 +51,19 @@ def collect(out: Path, tiles: list[Path]) -> None:
             stages.append((o, k.get("ray_step_m")))
             return o
 
-        self.model.run_stage = record
+        seen, infer = [], self.model.infer
+
+        def once(*a, **k):  # the estimator's own call below reuses this window's inference
+            if not seen:
+                seen.append(infer(*a, **k))
+            return seen[0]
+
+        self.model.run_stage, self.model.infer = record, once
         try:
-            o = self.model.infer(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket,
-                                 device=self.device)
+            plain_out = plain(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view)
         finally:
-            del self.model.run_stage
+            del self.model.run_stage, self.model.infer
+        o = seen[0]
         truth = state["truth"]
         r = np.clip(np.round(o["rows"]).astype(int), 0, truth.shape[0] - 1)
         c = np.clip(np.round(o["cols"]).astype(int), 0, truth.shape[1] - 1)
@@ -66,7 +73,7 @@ def collect(out: Path, tiles: list[Path]) -> None:
         for j, (st, _) in enumerate(stages):
             d[f"smv{j}"], d[f"mv{j}"] = st["sigma_mv_m"], st["valid"]
         np.savez_compressed(out / f"{state['name']}_{ref_window[0]}_{ref_window[1]}.npz", **d)
-        return plain(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view)
+        return plain_out
 
     estimators.NetworkEstimator.__call__ = call
     for tile in tiles:
@@ -80,7 +87,8 @@ def collect(out: Path, tiles: list[Path]) -> None:
         state["name"] = tile.name
         views = sorted(str(p) for p in tile.glob("view_*.tif"))
         reconstruct(ReconstructJob(images=views, out_dsm=str(out / f"{tile.name}_dsm.tif"),
-                                   out_sigma=str(out / f"{tile.name}_sigma.tif"), calibrate_sigma=False),
+                                   out_sigma=str(out / f"{tile.name}_sigma.tif"), calibrate_sigma=False,
+                                   workers=1),  # one window at a time: the hooks above are the model's
                     Reporter("quiet"))
         print(tile.name, flush=True)
 
