@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/peers/run_peers.py setup
     .venv/bin/python benchmarks/peers/run_peers.py run --tier L1 --seeds 9000-9002 --size 512 --out DIR
     .venv/bin/python benchmarks/peers/run_peers.py run --pleiades --out DIR
+    .venv/bin/python benchmarks/peers/run_peers.py render --out DIR
 
 ``setup`` installs both peers, each into its own venv under .peers/ (idempotent; see install.py).
 ``run`` on synthetic tiles makes them with ``georay synth-dataset``, runs GeoRay, S2P and CARS on
@@ -13,7 +14,8 @@ time, CPU time, the machine's load and peak RSS are recorded for each run (measu
 real Pleiades pair, where there is no truth: GeoRay and CARS are compared with S2P (GeoRay − S2P
 median, NMAD, and the share of S2P's valid cells GeoRay covers), with this run's S2P and with the
 S2P DSM shipped with the data. DIR gets ``peers.json`` (every figure, the configs, the failures) and
-``peers.md`` (the tables). A method that fails is recorded with its message, never given a number.
+``peers.md`` (the tables; on synthetic tiles also GeoRay − peer paired over tiles on the common cells,
+with tile-bootstrap intervals); ``render`` writes ``peers.md`` again from ``peers.json``. A method that fails is recorded with its message, never given a number.
 """
 
 from __future__ import annotations
@@ -167,6 +169,32 @@ def _mean(values):
     return sum(values) / len(values) if values else None
 
 
+PAIRED_METRICS = ("abs_mae_m", "aln_mae_m", "aln_rmse_m")
+
+
+def paired_on_common(res: dict) -> dict:
+    """Per peer: GeoRay − peer per tile on the cells both cover, its mean and 95 % tile-bootstrap interval.
+
+    Returns:
+        peer → ``tiles`` (both produced a DSM) and, per metric of :data:`PAIRED_METRICS`, ``mean``,
+        ``low``, ``high`` (m) and ``georay_lower`` (tiles where GeoRay's figure is the lower).
+    """
+    from georay.evaluation.summary import bootstrap_mean
+
+    out = {}
+    for p in res["peers"]:
+        both = [t["common"][p] for t in res["tiles"]
+                if "error" not in t["common"][p] and "error" not in t["common"][p]["georay"]
+                and "error" not in t["common"][p][p]]
+        row = {"tiles": len(both)}
+        for k in PAIRED_METRICS:
+            d = [c["georay"][k] - c[p][k] for c in both]
+            mean, (low, high) = bootstrap_mean(d)
+            row[k] = {"mean": mean, "low": low, "high": high, "georay_lower": sum(v < 0 for v in d)}
+        out[p] = row
+    return out
+
+
 def synthetic_markdown(res: dict) -> str:
     methods = ["georay", *res["peers"]]
     lines = [f"Tier {res['tier']}, seeds {res['seeds'][0]}–{res['seeds'][-1]}, {res['size_px']} px, "
@@ -209,6 +237,14 @@ def synthetic_markdown(res: dict) -> str:
             row += [_f(_mean([s[k] for s in good])) for k in ("abs_mae_m", "aln_mae_m", "aln_rmse_m")]
             row.append(_f(_mean([s["coverage_pct"] for s in good]), 1))
             lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Paired over tiles, GeoRay − peer on the cells both cover (mean, 95 % tile-bootstrap interval; "
+              "negative: GeoRay lower; wins: tiles where GeoRay is lower):", "",
+              "| pair | tiles | Abs. MAE m | Aln. MAE m | Aln. RMSE m | GeoRay's wins (Abs. / Aln. MAE / Aln. RMSE) |",
+              "|---|---|---|---|---|---|"]
+    for p, row in paired_on_common(res).items():
+        cells = [f"{_f(row[k]['mean'])} [{_f(row[k]['low'])}, {_f(row[k]['high'])}]" for k in PAIRED_METRICS]
+        wins = " / ".join(str(row[k]["georay_lower"]) for k in PAIRED_METRICS)
+        lines.append(f"| georay − {p} | {row['tiles']} | {' | '.join(cells)} | {wins} |")
     failures = [(t["tile"], m, t["runs"][m]["failure"]) for t in res["tiles"] for m in methods
                 if "failure" in t["runs"][m]]
     if failures:
@@ -255,7 +291,16 @@ def main(argv=None):
                     help="CARS's epipolar resolutions, coarse to fine (default: its own, 4 then 1)")
     rn.add_argument("--resume", action="store_true",
                     help="reuse method runs already in --out (made with the same options)")
+    rd = sub.add_parser("render", help="write peers.md again from an output folder's peers.json (no run)")
+    rd.add_argument("--out", required=True, help="output folder of an earlier run")
     args = ap.parse_args(argv)
+
+    if args.command == "render":
+        res = json.loads((Path(args.out) / "peers.json").read_text())
+        md = pleiades_markdown(res) if res.get("kind") == "pleiades" else synthetic_markdown(res)
+        (Path(args.out) / "peers.md").write_text(md)
+        print(md)
+        return
 
     if args.command == "setup":
         setup(tuple(args.peers))
