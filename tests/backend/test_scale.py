@@ -6,6 +6,7 @@ process, on a 2-worker LocalCluster, and on a cluster one of whose workers is ki
 """
 
 import os
+import platform
 import signal
 import threading
 
@@ -138,3 +139,45 @@ def test_windows_side_by_side_leave_the_callers_torch_threads_as_they_were(sched
     assert run.returncode == 0, run.stderr[-2000:]
     windows, after = (int(v) for v in run.stdout.split()[-2:])
     assert windows >= 4 and after == 3
+
+
+_FRAGMENTED = """
+import threading
+import numpy as np
+from georay.reconstruct.worker import release_freed_memory
+
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+out = {}
+def window_like():
+    big = np.ones(2**18)  # 2 MB: mapped on its own, and freeing it lifts glibc's mmap threshold above 1 MB
+    del big
+    arrays = [np.ones(2**17) for _ in range(300)]  # 300 × 1 MB, now from this thread's arena
+    last = arrays[-1]  # held: the arena cannot shrink from its top
+    del arrays
+    out["freed"] = rss_mb()
+    release_freed_memory()
+    out["released"] = rss_mb()
+    out["held"] = last.size
+t = threading.Thread(target=window_like)
+t.start()
+t.join()
+print(out["freed"], out["released"])
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="malloc_trim is glibc's")
+def test_memory_a_window_thread_freed_goes_back_to_the_system():
+    """What a window frees stays in its thread's malloc arena until release_freed_memory (run after every window)."""
+    import subprocess
+    import sys
+
+    # glibc's own settings off (Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in this process's environment,
+    # which fixes the mmap threshold: then nothing of this size stays in the arena to give back)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    run = subprocess.run([sys.executable, "-c", _FRAGMENTED], capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 0, run.stderr[-2000:]
+    freed, released = (float(v) for v in run.stdout.split()[-2:])
+    assert freed - released > 200, (freed, released)  # of the ~300 MB freed

@@ -10,6 +10,7 @@ the blend weight of its ray (linear ramps over the window overlap). The optional
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -61,7 +62,41 @@ class WindowResult:
 
 
 def run_window(task: WindowTask) -> WindowResult:
-    """Read a window's crops, estimate heights, cut its rays and grid them (runs on a worker)."""
+    """Read a window's crops, estimate heights, cut its rays and grid them (runs on a worker).
+
+    Then hands the memory its temporaries freed back to the system (:func:`release_freed_memory`).
+    """
+    result = _window_result(task)
+    release_freed_memory()
+    return result
+
+
+@functools.cache
+def _malloc_trim():
+    """glibc's ``malloc_trim``, or None where the C library has none (macOS, Windows, musl)."""
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError, TypeError):
+        return None
+
+
+def release_freed_memory() -> None:
+    """Return the heap's free pages to the system (glibc ``malloc_trim(0)``; nothing elsewhere).
+
+    A window frees hundreds of MB of arrays. Freed, glibc keeps them in the arena of the thread
+    that allocated them, and windows side by side each have an arena: without this the resident
+    set grew by about 400 MB over the 324 windows of a 2000² px scene (1 026 MB after three windows,
+    1 432 MB at the end), with it 1 216 MB (BENCHMARKS.md).
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+def _window_result(task: WindowTask) -> WindowResult:
+    """:func:`run_window`'s work."""
     t0 = time.monotonic()
     if task.torch_threads:
         import torch
