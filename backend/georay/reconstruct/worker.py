@@ -11,6 +11,7 @@ the blend weight of its ray (linear ramps over the window overlap). The optional
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -64,11 +65,19 @@ class WindowResult:
 def run_window(task: WindowTask) -> WindowResult:
     """Read a window's crops, estimate heights, cut its rays and grid them (runs on a worker).
 
-    Then hands the memory its temporaries freed back to the system (:func:`release_freed_memory`).
+    Every :data:`TRIM_EVERY` windows of a process, hands the memory their temporaries freed back to
+    the system (:func:`release_freed_memory`).
     """
     result = _window_result(task)
-    release_freed_memory()
+    if next(_windows_run) % TRIM_EVERY == TRIM_EVERY - 1:
+        release_freed_memory()
     return result
+
+
+# Trimming after every window cost 8–16 % of the Pleiades pair's wall time (the next window faults its
+# pages in again); every 16th bounds the growth at a small part of that cost.
+TRIM_EVERY = 16
+_windows_run = itertools.count()  # windows this process has run (next() is atomic under the GIL)
 
 
 @functools.cache
