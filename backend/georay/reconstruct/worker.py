@@ -97,7 +97,8 @@ def release_freed_memory() -> None:
     A window frees hundreds of MB of arrays. Freed, glibc keeps them in the arena of the thread
     that allocated them, and windows side by side each have an arena: without this the resident
     set grew by about 400 MB over the 324 windows of a 2000² px scene (1 026 MB after three windows,
-    1 432 MB at the end), with it 1 216 MB (BENCHMARKS.md).
+    1 432 MB at the end); trimmed after every window it peaked at 1 216 MB, every 16th at 1 253 MB
+    (BENCHMARKS.md).
     """
     trim = _malloc_trim()
     if trim is not None:
