@@ -18,14 +18,6 @@ from georay.training.train import SEED_LOSS_WEIGHTS, TrainConfig, compute_losses
 from .model_scenes import TINY_MODEL, make_tile
 
 
-@pytest.fixture(scope="module")
-def tiles(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tiles")
-    for seed in (1, 2):
-        make_tile(root / f"tile_{seed:04d}", seed=seed, size=80)
-    return root
-
-
 def config(tiles, out, **kw):
     base = {"data": [str(tiles)], "out_dir": str(out), "steps": 4, "batch_size": 2, "lr": 2e-3, "warmup_steps": 2,
             "log_every": 1, "monitor_every": 2, "checkpoint_every": 2, "threads": 1,

@@ -54,11 +54,14 @@ class MonoConfig:
             ``local_files_only``).
         weights: local folder or file of the pretrained prior.
         width: hidden channels of the trainable monocular head.
+        levels: resolution levels of its UNet (2: the first models'; more levels see more of
+            the window, which relief from one image needs).
     """
 
     kind: str = "cnn"
     weights: str | None = None
     width: int = 16
+    levels: int = 2
 
 
 @dataclass
@@ -154,6 +157,8 @@ class ModelConfig:
             raise BadInput("a 'vit' backbone needs vit_source and a local vit_weights file")
         if self.mono.kind not in ("cnn", "depth_anything"):
             raise BadInput(f"model.mono.kind must be 'cnn' or 'depth_anything', not {self.mono.kind!r}")
+        if not (isinstance(self.mono.levels, int) and 2 <= self.mono.levels <= 8):
+            raise BadInput(f"model.mono.levels must be an integer from 2 to 8, not {self.mono.levels!r}")
         if self.mono.kind == "depth_anything" and not self.mono.weights:
             raise BadInput("a 'depth_anything' monocular prior needs a local weights folder")
         if b.channels % self.corr_groups:

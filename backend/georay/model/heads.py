@@ -46,14 +46,48 @@ class RayTransformer(nn.Module):
         return logits, feats
 
 
-class SmallUNet(nn.Module):
-    """Two-level UNet: [B, c_in, H, W] → [B, c_out, H, W] (any H, W); last layer starts at zero."""
+UNET_MAX_CHANNELS = 64  # channels stop doubling here in the deeper levels
 
-    def __init__(self, c_in: int, width: int, c_out: int):
+
+class UNetLevel(nn.Module):
+    """The inner levels of a UNet, [B, c, H, W] → [B, c, H, W]: one residual block at the deepest
+    level, else an encoder block, a stride-2 block down to the next level, and a decoder block
+    on the encoder's features beside the next level's, upsampled."""
+
+    def __init__(self, c: int, levels: int):
+        super().__init__()
+        self.levels = levels
+        if levels == 1:
+            self.block = ResBlock(c, c)
+            return
+        c2 = min(2 * c, UNET_MAX_CHANNELS)
+        self.enc = ResBlock(c, c)
+        self.down = ResBlock(c, c2, stride=2)
+        self.inner = UNetLevel(c2, levels - 1)
+        self.dec = ResBlock(c + c2, c)
+
+    def forward(self, x):
+        if self.levels == 1:
+            return self.block(x)
+        e = self.enc(x)
+        m = self.inner(self.down(e))
+        u = F.interpolate(m, size=e.shape[-2:], mode="bilinear", align_corners=False)
+        return self.dec(torch.cat([e, u], dim=1))
+
+
+class SmallUNet(nn.Module):
+    """UNet: [B, c_in, H, W] → [B, c_out, H, W] (any H, W); last layer starts at zero.
+
+    ``levels`` 2 (the heads' default): a full-width level and one at half resolution. Each level
+    more halves the resolution once more (channels doubling up to ``UNET_MAX_CHANNELS``), so
+    that the receptive field spans a whole window: what a monocular relief needs.
+    """
+
+    def __init__(self, c_in: int, width: int, c_out: int, levels: int = 2):
         super().__init__()
         self.enc = ResBlock(c_in, width)
         self.down = ResBlock(width, 2 * width, stride=2)
-        self.mid = ResBlock(2 * width, 2 * width)
+        self.mid = ResBlock(2 * width, 2 * width) if levels == 2 else UNetLevel(2 * width, levels - 1)
         self.dec = ResBlock(3 * width, width)
         self.out = nn.Conv2d(width, c_out, 3, 1, 1)
         nn.init.zeros_(self.out.weight)
@@ -87,17 +121,17 @@ class ReliefHead(nn.Module):
 class MonoBranch(nn.Module):
     """Monocular relief of the reference image (DESIGN.md §4.4).
 
-    A small UNet on the reference features (and, with a pretrained prior, the prior's relative
-    inverse depth as a starting relief) gives a relief map r; it is standardised within the tile,
+    A UNet of ``levels`` levels on the reference features (and, with a pretrained prior, the prior's
+    relative inverse depth as a starting relief) gives a relief map r; it is standardised within the tile,
     r̃ = (r − med r) / mean|r − med r|, and multiplied by a learned metric scale s (metres, from
     pooled features and the GSD): H_mono = s·r̃ (median exactly 0), σ_mono = s·softplus(·) + 0.05 m.
     Nothing here sees the RPCs, so the monocular relief is unchanged by a vertical shift.
     """
 
-    def __init__(self, channels: int, width: int, prior: nn.Module | None):
+    def __init__(self, channels: int, width: int, prior: nn.Module | None, levels: int = 2):
         super().__init__()
         self.prior = prior
-        self.unet = SmallUNet(channels + 1 + (1 if prior is not None else 0), width, 2)
+        self.unet = SmallUNet(channels + 1 + (1 if prior is not None else 0), width, 2, levels)
         self.scale = nn.Sequential(nn.Linear(channels + 1, 32), nn.GELU(), nn.Linear(32, 1))
         nn.init.constant_(self.scale[2].bias, 2.0)
 

@@ -184,7 +184,7 @@ class GeoRayModel(nn.Module):
         self.ray_transformer = RayTransformer(d, cfg.transformer_layers, cfg.transformer_heads)
         self.relief_head = ReliefHead(d, c, cfg.unet_width)
         prior = DepthAnythingPrior(cfg.mono.weights) if cfg.mono.kind == "depth_anything" else None
-        self.mono = MonoBranch(c, cfg.mono.width, prior)
+        self.mono = MonoBranch(c, cfg.mono.width, prior, cfg.mono.levels)
         self.datum_head = DatumHead(d + 5)
 
     @property
@@ -301,6 +301,14 @@ class GeoRayModel(nn.Module):
         if image_cache is not None:
             image_cache.update(ref_feat=ref_feat, src_feat=src_feat, mono=mono)
         return ref_feat, src_feat, mono
+
+    def monocular(self, ref_image: torch.Tensor, gsd_ref_m: torch.Tensor):
+        """The monocular branch alone on reference crops [B, 1, H, W] (digital numbers) of GSD
+        ``gsd_ref_m`` [B]: (H_mono [B, H/s, W/s] centred relief m, σ_mono, r̃, scale [B] m), the
+        numbers :meth:`forward` gets on the same crop (what the monocular training stage trains)."""
+        ref = standardise_image(ref_image)
+        ho, wo = ref_image.shape[-2] // self.stride, ref_image.shape[-1] // self.stride
+        return self.mono(self.backbone(ref)[..., :ho, :wo], ref, gsd_ref_m)
 
     @torch.inference_mode()
     def infer(self, ref_image, src_images, ref_rpc, src_rpcs, ref_window, src_windows, bracket,

@@ -42,6 +42,7 @@ import numpy as np
 from georay.errors import BadInput
 
 LOSS_NAMES = ("h", "ray", "mono", "anc", "nll", "grad")
+TRAIN_STAGES = ("full", "mono")
 SEED_LOSS_WEIGHTS = {"h": 1.0, "ray": 0.5, "mono": 0.2, "anc": 0.2, "nll": 0.1, "grad": 0.05}
 
 
@@ -64,6 +65,12 @@ class TrainConfig:
         init: optional model file (safetensors, the same weights layout as ``model``; its search
             — ``cascade`` — and default modes may differ) whose weights start
             the run — fine-tuning with a fresh optimiser and schedule; ignored by ``--resume``.
+        init_fresh: parts of the model (``"mono"``, …: top-level names of ``model``) that start
+            from a fresh initialisation instead of ``init``'s weights, and whose layout may differ
+            from ``init``'s (a monocular branch of another size).
+        stage: ``"full"`` (every loss, every weight) or ``"mono"`` (the monocular branch alone on
+            ``mono_crop_px`` reference crops, everything else frozen: :mod:`georay.training.mono`,
+            with its shape and scale terms weighted ``mono_shape_weight``, ``mono_scale_weight``).
     """
 
     data: list[str] = field(default_factory=list)
@@ -86,6 +93,11 @@ class TrainConfig:
     loss_weights: dict[str, float] = field(default_factory=lambda: dict(SEED_LOSS_WEIGHTS))
     model: dict[str, Any] = field(default_factory=dict)
     init: str | None = None
+    init_fresh: list[str] = field(default_factory=list)
+    stage: str = "full"
+    mono_crop_px: int = 160
+    mono_shape_weight: float = 0.0
+    mono_scale_weight: float = 0.0
 
     @classmethod
     def from_file(cls, path: str | Path) -> TrainConfig:
@@ -115,6 +127,10 @@ class TrainConfig:
         build_dataclass(SamplerConfig, cfg.sampler, f"{where}: sampler")
         if cfg.steps < 1 or cfg.batch_size < 1:
             raise BadInput(f"{where}: steps and batch_size must be positive")
+        if cfg.stage not in TRAIN_STAGES:
+            raise BadInput(f"{where}: stage must be one of {list(TRAIN_STAGES)}, not {cfg.stage!r}")
+        if cfg.init_fresh and not cfg.init:
+            raise BadInput(f"{where}: init_fresh {cfg.init_fresh} needs an init model")
         return cfg
 
 
@@ -209,8 +225,8 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     """Run (or resume) a training run; returns the outputs of ``georay train``."""
     import torch
 
-    from georay.model import GeoRayModel, ModelConfig, collate, resolve_device, save_model
-    from georay.training.tiles import SamplerConfig, TileSampler, build_sample, find_tiles, load_tile
+    from georay.model import GeoRayModel, ModelConfig, resolve_device, save_model
+    from georay.training.tiles import find_tiles, load_tile
 
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -225,19 +241,24 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     log(f"training on {len(tiles)} tiles, device {device}")
     torch.manual_seed(cfg.seed)
     model = GeoRayModel(model_cfg).to(device)
+    if cfg.stage == "mono":
+        from georay.training.mono import freeze_all_but_mono
+
+        freeze_all_but_mono(model)
     params = [p for p in model.parameters() if p.requires_grad]
     n_params = sum(p.numel() for p in params)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio))
     k, stride = model_cfg.num_hypotheses, model_cfg.backbone.stride
-    sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed, cascade=model_cfg.cascade)
+    sampler, next_batch, loss_fn = _stage(cfg, tiles, model_cfg, device)
     start = 0
     if cfg.init and not resume:
         _load_same_model(model, cfg.init, model_cfg, f"init model {cfg.init} has another model configuration "
                          "than this run's 'model': copy its configuration (the .config.json beside it) into the "
-                         "training configuration")
-        log(f"weights initialised from {cfg.init}")
+                         "training configuration", fresh=cfg.init_fresh)
+        log(f"weights initialised from {cfg.init}" + (f" (fresh: {', '.join(cfg.init_fresh)})" if cfg.init_fresh
+                                                        else ""))
     if resume:
         start = _resume(model, opt, sched, sampler, out_dir, model_cfg, device)
         log(f"resumed from step {start}")
@@ -248,10 +269,8 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     with open(log_path, "a") as log_file:
         for step in range(start, cfg.steps):
             t0 = time.perf_counter()
-            n_views = sampler.draw_views()
-            specs = [sampler.spec(n_views) for _ in range(cfg.batch_size)]
-            batch = {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}
-            losses, gnorm, applied = _optimiser_step(model, opt, sched, params, batch, cfg, step)
+            batch, specs = next_batch()
+            losses, gnorm, applied = _optimiser_step(model, opt, sched, params, loss_fn(model, batch), cfg)
             skipped, in_a_row = skipped + (not applied), 0 if applied else in_a_row + 1
             if in_a_row >= MAX_SKIPPED_IN_A_ROW:
                 raise RuntimeError(f"training diverged at step {step + 1}: {in_a_row} batches in a row with a "
@@ -263,7 +282,7 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
             if done % cfg.log_every == 0 or done == cfg.steps or done % cfg.monitor_every == 0:
                 rec = _log_record(done, opt.param_groups[0]["lr"], gnorm, times[-cfg.log_every:], losses)
                 rec["skipped_batches"] = skipped
-                if done % cfg.monitor_every == 0 or done == cfg.steps:
+                if cfg.stage == "full" and (done % cfg.monitor_every == 0 or done == cfg.steps):
                     rec.update(monitor_identities(model, specs[0], k, stride, device, float(mon_rng.uniform(-7, 7))))
                 log_file.write(json.dumps(rec) + "\n")
                 log_file.flush()
@@ -280,13 +299,50 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
             "mean_step_time_s": float(np.mean(times)) if times else None, "last": last, "device": str(device)}
 
 
-def _load_same_model(model, path, model_cfg, mismatch: str) -> None:
-    """Load a model file's weights into ``model``; :class:`BadInput` ``mismatch`` if its configuration differs."""
+def _stage(cfg: TrainConfig, tiles, model_cfg, device):
+    """(sampler, next_batch() → (batch on ``device``, sample specs or None), loss_fn(model, batch))."""
+    from georay.model import collate
+    from georay.training.tiles import SamplerConfig, TileSampler, build_sample
+
+    k, stride = model_cfg.num_hypotheses, model_cfg.backbone.stride
+    if cfg.stage == "mono":
+        from georay.training.mono import MonoSampler, mono_losses
+
+        sampler = MonoSampler(tiles, cfg.mono_crop_px, stride,
+                              cfg.sampler.get("min_valid_fraction", 0.8), seed=cfg.seed)
+        return (sampler, lambda: ({key: v.to(device) for key, v in sampler.batch(cfg.batch_size).items()}, None),
+                lambda model, batch: mono_losses(model, batch, cfg.loss_weights, cfg.mono_shape_weight,
+                                                 cfg.mono_scale_weight))
+    sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed, cascade=model_cfg.cascade)
+
+    def next_batch():
+        n_views = sampler.draw_views()
+        specs = [sampler.spec(n_views) for _ in range(cfg.batch_size)]
+        return {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}, specs
+
+    return sampler, next_batch, lambda model, batch: compute_losses(model(batch), batch, cfg.loss_weights)
+
+
+def _load_same_model(model, path, model_cfg, mismatch: str, fresh: list[str] = ()) -> None:
+    """Load a model file's weights into ``model``; :class:`BadInput` ``mismatch`` if its configuration
+    differs. The parts named in ``fresh`` keep ``model``'s own initialisation, whatever their layout."""
     from georay.model.checkpoint import load_weights, read_checkpoint
 
     saved_cfg, tensors, _ = read_checkpoint(path)
-    if saved_cfg.weights_layout() != model_cfg.weights_layout():
+    saved, ours = saved_cfg.weights_layout(), model_cfg.weights_layout()
+    unknown = sorted(set(fresh) - {n.split(".")[0] for n in model.state_dict()})
+    if unknown:
+        raise BadInput(f"init_fresh {unknown}: not parts of the model (they are "
+                       f"{sorted({n.split('.')[0] for n in model.state_dict()})})")
+    for part in fresh:
+        saved.pop(part, None)
+        ours.pop(part, None)
+    if saved != ours:
         raise BadInput(mismatch)
+    prefixes = tuple(f"{part}." for part in fresh)
+    if prefixes:
+        tensors = {n: t for n, t in tensors.items() if not n.startswith(prefixes)}
+        tensors.update({n: t for n, t in model.state_dict().items() if n.startswith(prefixes)})
     load_weights(model, tensors, path)
 
 
@@ -310,16 +366,15 @@ def _resume(model, opt, sched, sampler, out_dir: Path, model_cfg, device) -> int
 MAX_SKIPPED_IN_A_ROW = 8  # batches in a row with a non-finite loss or gradient before a run counts as diverged
 
 
-def _optimiser_step(model, opt, sched, params, batch: dict, cfg: TrainConfig, step: int):
-    """Forward, losses, backward, clipped AdamW step; returns (losses, gradient norm before clipping, applied).
+def _optimiser_step(model, opt, sched, params, losses: dict, cfg: TrainConfig):
+    """Backward of the losses' ``total``, clipped AdamW step; returns (losses, gradient norm before
+    clipping, applied).
 
     A batch whose loss or gradient is not finite changes no weight (one bad gradient would make
     every weight NaN): ``applied`` is then False, and the schedule still moves on.
     """
     import torch
 
-    out = model(batch)
-    losses = compute_losses(out, batch, cfg.loss_weights)
     opt.zero_grad(set_to_none=True)
     applied = bool(torch.isfinite(losses["total"]))
     gnorm = float("nan")
