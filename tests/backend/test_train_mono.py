@@ -129,7 +129,9 @@ def test_mono_stage_trains_the_monocular_branch_alone(tiles, tmp_path):
     with pytest.raises(BadInput, match="not parts of the model"):
         train(config(tiles, tmp_path / "y", init=base["model"], init_fresh=["monocular"]))
     with pytest.raises(BadInput, match="needs an init model"):
-        config(tiles, tmp_path / "z", init_fresh=["mono"])
+        config(tiles, tmp_path / "z", stage="full", init_fresh=["mono"])
+    with pytest.raises(BadInput, match="freezes the rest"):
+        config(tiles, tmp_path / "z")
     with pytest.raises(BadInput, match="stage must be"):
         config(tiles, tmp_path / "z", stage="relief")
     res = train(config(tiles, tmp_path / "m", init=base["model"], init_fresh=["mono"], steps=12))

@@ -8,9 +8,11 @@ windows (``crop_px``, 160 px: ``ReconstructJob.window_px``), where a step costs 
 of a full one:
 
     L = λ_mono · mean |H_mono − (H* − med H*)| + λ_nll · NLL(H_mono (detached), σ_mono)
+        + λ_shape · mean |r̃ − t̃| + λ_scale · mean |log s − log mean |H* − med H*||
 
 over the truth pixels of each crop (the losses L_mono and the monocular part of L_nll of
-:mod:`georay.training.train`). Every other weight is frozen and runs without gradients: the
+:mod:`georay.training.train`, and the shape and scale terms of :func:`mono_losses`, weighted by
+the configuration's ``mono_shape_weight`` and ``mono_scale_weight``). Every other weight is frozen and runs without gradients: the
 multi-view stream, the datum head and the search of the init model are kept bit for bit, and
 only w and σ of Eq. fusion change. The branch sees no RPC, so the vertical-origin identities
 hold for it by construction (the reference crop and its GSD do not move with a shift).

@@ -130,6 +130,9 @@ class TrainConfig:
             raise BadInput(f"{where}: steps and batch_size must be positive")
         if cfg.stage not in TRAIN_STAGES:
             raise BadInput(f"{where}: stage must be one of {list(TRAIN_STAGES)}, not {cfg.stage!r}")
+        if cfg.stage == "mono" and not cfg.init:
+            raise BadInput(f"{where}: stage 'mono' trains the monocular branch alone and freezes the rest: give the "
+                           "trained model it goes on from as init")
         if cfg.init_fresh and not cfg.init:
             raise BadInput(f"{where}: init_fresh {cfg.init_fresh} needs an init model")
         return cfg
