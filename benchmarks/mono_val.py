@@ -2,7 +2,8 @@
 
 For each model and tier, every validation tile (``--tiles``: folders ``<tier>_<seed>`` with
 ``view_0.tif`` and ``truth_view_0.tif``, seeds 8000–8999, e.g. the tiles `georay compare-models`
-wrote) is cut into the windows inference would use (``--window`` px, 160, ``--overlap`` 48), and
+wrote) is cut into the windows inference would use (``--window`` px, 160, ``--overlap`` 48: the window plan's
+:func:`georay.reconstruct.plan.tile_starts`), and
 the monocular branch (``GeoRayModel.monocular``, the numbers the full model fuses) is run on each:
 MAE of H_mono against the median-centred truth of the window (m), the same for a flat relief (0:
 what a branch that knows nothing gets), and the share of truth cells inside ±σ_mono and ±1.96σ_mono.
@@ -22,44 +23,29 @@ from pathlib import Path
 import numpy as np
 
 
-def window_starts(size: int, window: int, overlap: int) -> list[int]:
-    """Window origins along one axis, the last flush with the edge (as inference plans them)."""
-    if size <= window:
-        return [0]
-    step = window - overlap
-    starts = list(range(0, size - window + 1, step))
-    if starts[-1] != size - window:
-        starts.append(size - window)
-    return starts
-
-
 def tile_scores(model, tile, window: int, overlap: int) -> dict:
     """MAE of H_mono and of a flat relief (m), ±1σ / ±1.96σ coverage of one tile's windows."""
     import torch
 
-    from georay.model.rays import ground_sample_distance
-    from georay.training.tiles import block_mean
+    from georay.reconstruct.plan import tile_starts
+    from georay.training.mono import reference_crop
 
-    stride = model.stride
     err, flat, in1, in2, n = 0.0, 0.0, 0, 0, 0
     hh, ww = tile.truth_view0.shape
-    for r0 in window_starts(hh, window, overlap):
-        for c0 in window_starts(ww, window, overlap):
-            truth = block_mean(tile.truth_view0[r0:r0 + window, c0:c0 + window].astype(np.float64), stride)
-            ok = np.isfinite(truth)
+    rows, th = tile_starts(hh, window, overlap, model.stride)
+    cols, tw = tile_starts(ww, window, overlap, model.stride)
+    size = min(th, tw)  # square windows, as the tiles are
+    for r0 in rows:
+        for c0 in cols:
+            image, gsd, t = reference_crop(tile, c0, r0, size, model.stride)
+            ok = np.isfinite(t)
             if ok.mean() < 0.5:
                 continue
-            h = float(np.nanmedian(truth)) + tile.datum_offset_m
-            lon, lat = tile.rpcs[0].localize(c0 + 0.5 * window, r0 + 0.5 * window, h)
-            gsd = float(ground_sample_distance(tile.rpcs[0], lon, lat, h))
-            img = torch.as_tensor(tile.images[0][r0:r0 + window, c0:c0 + window].astype(np.float32))[None, None]
             with torch.no_grad():
-                hm, sm, _, _ = model.monocular(img, torch.tensor([gsd]))
-            e = hm[0].numpy() - (truth - np.nanmedian(truth))
-            s = sm[0].numpy()
-            e, s = e[ok], s[ok]
+                hm, sm, _, _ = model.monocular(torch.as_tensor(image)[None, None], torch.tensor([gsd]))
+            e, s = hm[0].numpy()[ok] - t[ok], sm[0].numpy()[ok]
             err += float(np.abs(e).sum())
-            flat += float(np.abs(truth[ok] - np.nanmedian(truth)).sum())
+            flat += float(np.abs(t[ok]).sum())
             in1 += int((np.abs(e) <= s).sum())
             in2 += int((np.abs(e) <= 1.96 * s).sum())
             n += int(ok.sum())

@@ -29,6 +29,22 @@ from georay.training.tiles import Tile, block_mean
 MONO_PREFIX = "mono."  # the parameters this stage trains
 
 
+def reference_crop(tile: Tile, col0: int, row0: int, size: int, stride: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """A ``size``-px crop of a tile's reference view: (image [S, S] float32, its GSD (m/px, from the
+    reference RPC at the crop centre and the truth's median height in the RPC frame), the truth on the
+    output grid (``stride``) minus its median, NaN = none): what the monocular branch gets and is
+    scored against."""
+    from georay.model.rays import ground_sample_distance
+
+    truth = tile.truth_view0[row0:row0 + size, col0:col0 + size]
+    h = float(np.nanmedian(truth)) + tile.datum_offset_m
+    lon, lat = tile.rpcs[0].localize(col0 + 0.5 * size, row0 + 0.5 * size, h)
+    gsd = float(ground_sample_distance(tile.rpcs[0], lon, lat, h))
+    t = block_mean(truth.astype(np.float64), stride)
+    image = tile.images[0][row0:row0 + size, col0:col0 + size].astype(np.float32)
+    return image, gsd, t - np.nanmedian(t)
+
+
 class MonoSampler:
     """Reference-view crops of ``crop_px`` with at least ``min_valid_fraction`` truth, their GSD
     (m/px, from the reference RPC at the crop centre) and the median-centred truth relief on the
@@ -61,21 +77,13 @@ class MonoSampler:
 
     def sample(self) -> tuple[np.ndarray, float, np.ndarray]:
         """(reference crop [S, S] float32, GSD m/px, centred truth [S/stride, S/stride] NaN = none)."""
-        from georay.model.rays import ground_sample_distance
-
-        tile, c0, r0, truth = self._crop()
-        s = self.crop_px
-        h = float(np.nanmedian(truth)) + tile.datum_offset_m  # the RPC frame
-        rpc = tile.rpcs[0]
-        lon, lat = rpc.localize(c0 + 0.5 * s, r0 + 0.5 * s, h)
-        gsd = float(ground_sample_distance(rpc, lon, lat, h))
-        t = block_mean(truth.astype(np.float64), self.stride)
-        image = tile.images[0][r0:r0 + s, c0:c0 + s].astype(np.float32)
+        tile, c0, r0, _ = self._crop()
+        image, gsd, t = reference_crop(tile, c0, r0, self.crop_px, self.stride)
         k, flip = int(self.rng.integers(4)), bool(self.rng.integers(2))  # one of the 8 symmetries of the square
         image, t = np.rot90(image, k), np.rot90(t, k)
         if flip:
             image, t = image[:, ::-1], t[:, ::-1]
-        return np.ascontiguousarray(image), gsd, np.ascontiguousarray(t - np.nanmedian(t))
+        return np.ascontiguousarray(image), gsd, np.ascontiguousarray(t)
 
     def batch(self, n: int) -> dict[str, torch.Tensor]:
         """``n`` samples: ref_image [n, 1, S, S], gsd_m [n], target_rel_m and target_valid [n, Ho, Wo]."""

@@ -259,8 +259,8 @@ def _stage(cfg: TrainConfig, tiles, model_cfg, device):
     if cfg.stage == "mono":
         from georay.training.mono import MonoSampler, mono_losses
 
-        sampler = MonoSampler(tiles, cfg.mono_crop_px, stride,
-                              cfg.sampler.get("min_valid_fraction", 0.8), seed=cfg.seed)
+        sampler = MonoSampler(tiles, cfg.mono_crop_px, stride, SamplerConfig(**cfg.sampler).min_valid_fraction,
+                              seed=cfg.seed)
         return (sampler, lambda: ({key: v.to(device) for key, v in sampler.batch(cfg.batch_size).items()}, None),
                 lambda model, batch: mono_losses(model, batch, cfg.loss_weights, cfg.mono_shape_weight,
                                                  cfg.mono_scale_weight))
@@ -281,10 +281,9 @@ def _load_same_model(model, path, model_cfg, mismatch: str, fresh: list[str] = (
 
     saved_cfg, tensors, _ = read_checkpoint(path)
     saved, ours = saved_cfg.weights_layout(), model_cfg.weights_layout()
-    unknown = sorted(set(fresh) - {n.split(".")[0] for n in model.state_dict()})
-    if unknown:
-        raise BadInput(f"init_fresh {unknown}: not parts of the model (they are "
-                       f"{sorted({n.split('.')[0] for n in model.state_dict()})})")
+    parts = {n.split(".")[0] for n in model.state_dict()}
+    if set(fresh) - parts:
+        raise BadInput(f"init_fresh {sorted(set(fresh) - parts)}: not parts of the model (they are {sorted(parts)})")
     for part in fresh:
         saved.pop(part, None)
         ours.pop(part, None)
