@@ -1,12 +1,16 @@
 """Run one command and measure it: wall time, peak RSS, exit status, the tail of its output.
 
-Peak memory is taken two ways, both measured, never estimated:
-- ``peak_rss_mb``: the largest resident set of any single process of the run (``os.wait4``'s
-  ``ru_maxrss``: the child and every descendant it waited for; what ``/usr/bin/time -v`` prints as
-  "Maximum resident set size").
-- ``peak_tree_rss_mb``: the largest sum of the resident sets of the whole process tree, sampled from
-  /proc every 0.2 s (S2P runs its C matchers as child processes next to its Python process, so the
-  sum is what the machine had to hold; a spike shorter than the sampling period can be missed).
+Peak memory is taken two ways, both measured, never estimated, both from /proc sampled every 0.2 s
+(a peak in a process's last 0.2 s, or a tree sum shorter than that, can be missed):
+- ``peak_rss_mb``: the largest resident set any single process of the run had, its ``VmHWM`` (the
+  high-water mark of the address space it got at exec, what the kernel keeps for it), the largest
+  last-read value over the tree's processes. Not ``os.wait4``'s ``ru_maxrss``: Linux carries the
+  *launcher's* high-water mark into a child at exec (this harness, after it made a 2000² px scene
+  in-process, gave even ``/bin/true`` a ``ru_maxrss`` of 1.5 GB); that figure is kept as
+  ``wait4_maxrss_mb`` for the record.
+- ``peak_tree_rss_mb``: the largest sum of the resident sets of the whole process tree (S2P runs
+  its C matchers as child processes next to its Python process, so the sum is what the machine
+  had to hold).
 """
 
 from __future__ import annotations
@@ -36,7 +40,21 @@ def _children_map():
     return kids
 
 
-def _tree_rss_kb(root: int) -> float:
+def _high_water_kb(pid: int) -> float | None:
+    """``VmHWM`` (kB) of ``pid`` from /proc/<pid>/status, None when gone or not reported (a zombie)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def _tree_rss_kb(root: int, high_water: dict | None = None) -> float:
+    """Sum of the resident sets (kB) of ``root`` and its descendants; each one's ``VmHWM`` into
+    ``high_water`` (pid → kB, the last value read) when given."""
     kids, pending, total = _children_map(), [root], 0.0
     while pending:
         pid = pending.pop()
@@ -46,6 +64,8 @@ def _tree_rss_kb(root: int) -> float:
                 total += int(f.read().split()[1]) * PAGE_KB
         except OSError:
             pass
+        if high_water is not None and (hwm := _high_water_kb(pid)) is not None:
+            high_water[pid] = max(high_water.get(pid, 0.0), hwm)
     return total
 
 
@@ -71,12 +91,12 @@ def run_measured(cmd, log: Path, env=None, cwd=None, timeout_s: float = 3600.0) 
         t0 = time.monotonic()
         proc = subprocess.Popen([str(c) for c in cmd], stdout=out, stderr=subprocess.STDOUT, env=env,
                                 cwd=cwd, start_new_session=True)
-        peak_tree = [0.0]
+        peak_tree, high_water = [0.0], {}
         done = threading.Event()
 
         def sample():
             while not done.is_set():
-                peak_tree[0] = max(peak_tree[0], _tree_rss_kb(proc.pid))
+                peak_tree[0] = max(peak_tree[0], _tree_rss_kb(proc.pid, high_water))
                 done.wait(0.2)
 
         sampler = threading.Thread(target=sample, daemon=True)
@@ -93,7 +113,8 @@ def run_measured(cmd, log: Path, env=None, cwd=None, timeout_s: float = 3600.0) 
     return {"returncode": None if killed else proc.returncode, "timed_out": killed, "wall_s": round(wall, 2),
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
             "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
-            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1), "peak_tree_rss_mb": round(peak_tree[0] / 1024, 1),
+            "peak_rss_mb": round(max(high_water.values(), default=0.0) / 1024, 1),
+            "peak_tree_rss_mb": round(peak_tree[0] / 1024, 1), "wait4_maxrss_mb": round(usage.ru_maxrss / 1024, 1),
             "tail": tail(log)}
 
 
