@@ -94,8 +94,8 @@ def _ratio(a, b):
 def markdown(res: dict) -> str:
     lines = [f"{res['date']}, {res['machine']}, {res['cores']} core(s) each, one method at a time.", "",
              "| input | method | wall s (middle run; of two, the faster) | every run's wall s | CPU s "
-             "| peak RSS MB (tree) | GeoRay / S2P wall | note |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| peak RSS MB (tree) | largest process MB | GeoRay / S2P wall | note |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, rows in res["inputs"].items():
         g = rows.get("georay", {})
         for method, rec in rows.items():
@@ -107,11 +107,14 @@ def markdown(res: dict) -> str:
             ratio = _ratio(g.get("wall_s"), rec.get("wall_s")) if method == "s2p" and rec.get("dsm") else None
             walls = ", ".join(str(w) for w in rec.get("walls_s", [rec.get("wall_s")]))
             lines.append(f"| {name} | {method} | {rec.get('wall_s')} | {walls} | {rec.get('cpu_s')} | "
-                         f"{rec.get('peak_tree_rss_mb')} | {'' if ratio is None else ratio} | {note} |")
+                         f"{rec.get('peak_tree_rss_mb')} | {rec.get('peak_rss_mb')} | {'' if ratio is None else ratio} "
+                         f"| {note} |")
     m = res.get("memory")
     if m:
         lines += ["", f"GeoRay peak RSS (tree) at {m['side_px'][1]}² px / {m['side_px'][0]}² px (4× the area): "
-                      f"{m['peak_mb'][1]} / {m['peak_mb'][0]} MB = **{m['ratio']}** (target ≤ 1.2)."]
+                      f"{m['peak_mb'][1]} / {m['peak_mb'][0]} MB = **{m['ratio']}** (target ≤ 1.2); the largest "
+                      f"single process: {m['peak_process_mb'][1]} / {m['peak_process_mb'][0]} MB = "
+                      f"{m['process_ratio']}."]
     return "\n".join(lines) + "\n"
 
 
@@ -152,7 +155,9 @@ def main(argv=None):
         res["inputs"][f"synthetic {SCENE_TIER} {big}² px (4× the area), {SCENE_VIEWS} views"] = {"georay": large}
         res["memory"] = {"side_px": [SCENE_SIDE, big],
                          "peak_mb": [small["peak_tree_rss_mb"], large["peak_tree_rss_mb"]],
-                         "ratio": _ratio(large["peak_tree_rss_mb"], small["peak_tree_rss_mb"])}
+                         "ratio": _ratio(large["peak_tree_rss_mb"], small["peak_tree_rss_mb"]),
+                         "peak_process_mb": [small["peak_rss_mb"], large["peak_rss_mb"]],
+                         "process_ratio": _ratio(large["peak_rss_mb"], small["peak_rss_mb"])}
     (out / "speed.json").write_text(json.dumps(res, indent=1))
     md = markdown(res)
     (out / "speed.md").write_text(md)

@@ -212,6 +212,36 @@ def test_what_the_refinements_cannot_reach_stays_in_sigma_and_nothing_else_chang
     assert np.array_equal(b["sigma_m"], c["sigma_m"])
 
 
+def test_fewer_refinement_hypotheses_search_a_narrower_range_exactly(model, scene):
+    def variant(**kw):
+        m = GeoRayModel(dataclasses.replace(model.cfg, cascade=dataclasses.replace(model.cfg.cascade, **kw))).eval()
+        m.load_state_dict(model.state_dict())
+        return m
+
+    bracket = Bracket(2100.0, 2500.0)
+    full, few = infer(variant(reach_sigma_factor=3.0), scene, bracket), variant(reach_sigma_factor=3.0,
+                                                                                refine_hypotheses=4)
+    a = infer(few, scene, bracket)
+    assert [s["hypotheses"] for s in a["stages"]] == [K] + [4] * (len(a["stages"]) - 1)
+    assert [s["step_m"] for s in a["stages"]] == pytest.approx([s["step_m"] for s in full["stages"]])
+    assert not np.array_equal(a["height_m"], full["height_m"])
+    # ±2 steps instead of ±6 around the previous stage's height: more of its error is beyond reach
+    assert a["sigma_unreached_m"].mean() > full["sigma_unreached_m"].mean() > 0
+    delta = -3.7
+    b = infer(few, scene, bracket.shifted(delta), rpcs=[r.shifted_height(delta) for r in scene["rpcs"]])
+    assert np.abs(b["height_m"] - a["height_m"] - delta).max() < 1e-9
+    assert np.array_equal(a["sigma_m"], b["sigma_m"])
+
+
+def test_refinement_hypotheses_are_zero_or_from_two_to_k():
+    from georay.errors import BadInput
+
+    assert ModelConfig.from_dict({**TINY, "cascade": {"enabled": True, "refine_hypotheses": 2}}).cascade.refine_hypotheses == 2
+    for bad in (1, K + 1, -4, 8.0):
+        with pytest.raises(BadInput, match="refine_hypotheses"):
+            ModelConfig.from_dict({**TINY, "cascade": {"enabled": True, "refine_hypotheses": bad}})
+
+
 def test_an_old_model_keeps_its_one_pass(scene):
     torch.manual_seed(0)
     old = GeoRayModel(ModelConfig.from_dict(TINY)).eval()

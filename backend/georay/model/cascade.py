@@ -158,16 +158,17 @@ def infer_cascade(model, ref_image, src_images, ref_rpc, src_rpcs, ref_window: W
         srcs = [level_view(r, w, level) for r, w in zip(src_rpcs, src_windows)]
         src_sizes = [(h // level, w // level) for h, w in sizes]
         imgs = [reduce(im, level) for im in src_images]
+        k_j = k if j == 0 else (cfg.refine_hypotheses or k)
         if j > 0:
             step = refinement_step(level, rho, step, cfg)
             ho, wo = ref_w.height // stride, ref_w.width // stride
             centre = upsample_to(out["h_mv_rel_m"], (ho, wo))  # the previous stage's RPC-frame height
-            unreached = unreached_after(out, unreached, (ho, wo), cfg.reach_sigma_factor, 0.5 * k * step)
+            unreached = unreached_after(out, unreached, (ho, wo), cfg.reach_sigma_factor, 0.5 * k_j * step)
         out = model.run_stage(reduce(ref_image, level), imgs, ref_l, [s[0] for s in srcs], ref_w,
                               [s[1] for s in srcs], src_sizes, bracket, fusion, datum, device,
                               ray_centre_m=centre, ray_step_m=step if j > 0 else None,
-                              image_cache=caches.setdefault(level, {}))
-        record.append({"level": level, "step_m": float(step), "hypotheses": k,
+                              image_cache=caches.setdefault(level, {}), num_hypotheses=k_j)
+        record.append({"level": level, "step_m": float(step), "hypotheses": k_j,
                        "shape": list(out["height_rel_m"].shape)})
     out["sigma_m"], out["sigma_unreached_m"] = with_unreached(out["sigma_m"], out["fusion_weight"], unreached)
     # the last stage's rays are full-image pixels

@@ -88,6 +88,9 @@ class CascadeConfig:
             unreached_variance_m2`): the previous stage's error is taken as N(0, (γ·σ_mv)²), and
             the part of it beyond the refinement's ± K·step/2 stays in σ. 0 = not counted (a
             refinement's σ alone, which holds only if the previous stage was right).
+        refine_hypotheses: hypotheses per ray of a refinement stage (0 = K, the coarse stage's):
+            fewer search a narrower ± refine_hypotheses·step/2 around the previous stage's height
+            at the same spacing, in proportionally less time; the reach term above counts the rest.
     """
 
     enabled: bool = False
@@ -96,6 +99,7 @@ class CascadeConfig:
     min_level_px: int = 32
     reach_sigma_factor: float = 0.0
     min_coarse_level: int = 1
+    refine_hypotheses: int = 0
 
 
 @dataclass
@@ -173,6 +177,10 @@ class ModelConfig:
         m = c.min_coarse_level
         if not (isinstance(m, int) and m >= 1 and m & (m - 1) == 0):
             raise BadInput(f"model.cascade.min_coarse_level must be a power of two (1, 2, 4, …), not {m!r}")
+        r = c.refine_hypotheses
+        if not (isinstance(r, int) and (r == 0 or 2 <= r <= self.num_hypotheses)):
+            raise BadInput(f"model.cascade.refine_hypotheses must be 0 (= K) or from 2 to K = {self.num_hypotheses}, "
+                           f"not {r!r}")
         parse_fusion(self.fusion)
         if self.datum not in DATUM_MODES:
             raise BadInput(f"datum mode must be one of {DATUM_MODES}, not {self.datum!r}")

@@ -353,13 +353,15 @@ class GeoRayModel(nn.Module):
 
     def run_stage(self, ref_image, src_images, ref_rpc, src_rpcs, ref_window: Window, src_windows, sizes,
                   bracket: Bracket, fusion, datum, device, ray_centre_m=None, ray_step_m=None,
-                  image_cache: dict | None = None) -> dict:
+                  image_cache: dict | None = None, num_hypotheses: int | None = None) -> dict:
         """One pass of the network over one window (sources of one size, their own sizes in
         ``sizes``): the hypotheses spread over ``bracket``, or per ray around ``ray_centre_m``
         (m relative to the bracket centre) ``ray_step_m`` apart. Numpy outputs as :meth:`infer`'s,
         plus ``h_mv_rel_m`` and ``height_rel_m`` (float64, relative to the bracket centre).
-        ``image_cache``: see :meth:`forward` (one dict per set of images)."""
-        geo = compute_ray_geometry(ref_rpc, src_rpcs, ref_window, src_windows, bracket, self.num_hypotheses,
+        ``image_cache``: see :meth:`forward` (one dict per set of images); ``num_hypotheses``:
+        hypotheses per ray (default K)."""
+        geo = compute_ray_geometry(ref_rpc, src_rpcs, ref_window, src_windows, bracket,
+                                   num_hypotheses or self.num_hypotheses,
                                    self.stride, ray_centre_m=ray_centre_m, ray_step_m=ray_step_m)
         for i, ((h_i, w_i), win) in enumerate(zip(sizes, src_windows)):
             # rays that land in the zero padding of a smaller crop see nothing
