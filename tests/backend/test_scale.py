@@ -70,6 +70,24 @@ def test_local_cluster_matches_single_process(scene, single, tmp_path):
     assert np.abs(other - dsm).max() < 1e-3
 
 
+def test_local_cluster_workers_keep_glibcs_own_mmap_threshold():
+    # in a fresh process: Dask's nanny writes its worker environment into the launching process's own
+    # (os.environ), so any earlier cluster of this test session would hand it on
+    import json
+    import subprocess
+    import sys
+
+    code = ("import json, os\nfrom georay.reconstruct.scheduler import _client\nc = _client('local', 1)\n"
+            "print(json.dumps(list(c.run(lambda: [os.environ.get('MALLOC_TRIM_THRESHOLD_'),"
+            " os.environ.get('OMP_NUM_THREADS')]).values())))\nc.close(); c.cluster.close()")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    (trim, omp), = json.loads(out.stdout.strip().splitlines()[-1])
+    assert trim is None  # not Dask's 65536, which fixes glibc's mmap threshold
+    assert omp == "1"  # the rest of Dask's worker environment stays
+
+
 class _KillOnce(Reporter):
     """Kills one worker process of a cluster when the third window result comes in."""
 
