@@ -109,6 +109,25 @@ def test_gap_filling_adds_the_local_spread_and_warns_from_no_thread():
     assert np.isnan(out[5, 5]) and np.isnan(sig[5, 5])
 
 
+def test_rasterios_no_geotransform_warning_is_silenced_for_its_fill_only():
+    # rasterio's fill wraps bare arrays in a dataset without a geotransform and warned about it in every
+    # reconstruction (three times on the Pleiades pair); the filter is one process-wide entry, set on import.
+    # In a fresh interpreter: pytest puts its own catch-all filters in front of it for every test
+    import subprocess
+    import sys
+
+    code = """import warnings
+from rasterio.errors import NotGeoreferencedWarning
+import georay.reconstruct.rasterize
+text = "Dataset has no geotransform, gcps, or rpcs. The identity matrix will be returned."
+warnings.warn_explicit(text, NotGeoreferencedWarning, "fill.py", 72, module="rasterio.fill")
+warnings.warn_explicit(text, NotGeoreferencedWarning, "views.py", 9, module="georay.camera.views")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "views.py:9" in out.stderr and "fill.py" not in out.stderr  # elsewhere it still reaches the user
+
+
 def test_bad_resolution():
     with pytest.raises(BadInput, match="--resolution"):
         Grid.for_bounds(32740, 0, 0, 10, 10, 0.0)

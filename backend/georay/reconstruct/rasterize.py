@@ -9,9 +9,16 @@ GDAL's inverse-distance fill within a small radius, larger gaps (occlusions) sta
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from georay.grid import Grid
+
+# rasterio's fill wraps a bare array in a dataset without a geotransform and warns that it has none; the
+# arrays here are on the output grid by construction. One process-wide filter, set once: a
+# ``catch_warnings`` per call would race between the worker threads that fill windows side by side.
+warnings.filterwarnings("ignore", message="Dataset has no geotransform", module=r"rasterio\.fill")
 
 
 def splat_points(grid: Grid, x, y, z, s):
