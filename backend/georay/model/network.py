@@ -94,6 +94,13 @@ def geometry_token(batch: dict[str, torch.Tensor], ho: int, wo: int) -> torch.Te
     return torch.stack([t, st, rho_step, ang, gsd], dim=3)
 
 
+def pointwise(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """A 1×1×1 ``conv`` on [B, C, K, H, W] as the 2-D convolution it is on [B, C, K·H, W]: the same numbers,
+    through oneDNN rather than torch's generic 3-D kernel (~2.5× faster on a CPU)."""
+    b, _, k, h, w = x.shape
+    return F.conv2d(x.reshape(b, -1, k * h, w), conv.weight[..., 0], conv.bias).view(b, -1, k, h, w)
+
+
 class CrossViewAggregator(nn.Module):
     """Ray tokens from correlation across views with a learned mixing layer (seed Eq. token).
 
@@ -125,17 +132,19 @@ class CrossViewAggregator(nn.Module):
         for i in range(s):
             sampled = self.sampler(src_feat[:, i], grid[:, i])  # [B, C, K, Ho, Wo]
             k = sampled.shape[2]
-            corr = torch.einsum("bgchw,bgckhw->bgkhw", fr, sampled.view(b, g, c // g, k, ho, wo)) * self.scale
+            # Σ over each group's channels as a product and a sum: the numbers of the einsum, ~4× faster on a CPU
+            # (the einsum copies the sampled features to batch ~10⁵ one-row matrix products)
+            corr = (sampled.view(b, g, c // g, k, ho, wo) * fr[:, :, :, None]).sum(2) * self.scale
             _, _, rho_step, ang, _ = token[:, i].unbind(2)  # [B, K, Ho, Wo] each
             gsd_ratio = torch.log(gsd_m[:, i + 1] / gsd_m[:, 0])[:, None, None, None].expand_as(ang)
             view_geo = torch.stack([torch.log1p(rho_step), torch.deg2rad(ang), gsd_ratio, torch.ones_like(ang)], 1)
             m = valid[:, i, None].to(corr.dtype)  # [B, 1, K, Ho, Wo]
-            acc = acc + self.mix(torch.cat([corr, view_geo], dim=1)) * m
+            acc = acc + pointwise(self.mix, torch.cat([corr, view_geo], dim=1)) * m
             n = n + m
         t, st, _, _, gsd = token[:, 0].unbind(2)
         vis = n[:, 0] / s
         shared = torch.stack([t, torch.log(st / gsd), torch.log(gsd), vis], dim=1)  # [B, 4, K, Ho, Wo]
-        tokens = acc / n.clamp_min(1.0) + self.geo(shared)  # [B, D, K, Ho, Wo]
+        tokens = acc / n.clamp_min(1.0) + pointwise(self.geo, shared)  # [B, D, K, Ho, Wo]
         return tokens.transpose(1, 2).contiguous(), vis
 
 
