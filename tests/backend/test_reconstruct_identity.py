@@ -39,7 +39,9 @@ change. History:
   8000–8009: Abs. MAE L1 0.754 → 0.768, L2 1.087 → 1.084, L4 2.463 → 2.443, L5 2.097 → 2.102 m; the
   Pleiades pair's windows 1.64 → 1.06 s) and σ recalibrated for it on the same 50 tiles (σ' = √(σ² +
   0.05² + (0.40 px·m)²), was √(σ² + (0.45 px·m)²)): this scene's windows already ran their coarse stage
-  reduced, so only the σ sum changes.
+  reduced, so only the σ sum changes;
+- the cross-view aggregator's group correlation as a product and a sum (was an einsum) and its 1×1×1
+  layers as 2-D convolutions (were ``Conv3d`` calls), for speed: the same sums.
 """
 
 import hashlib

@@ -30,9 +30,9 @@ def _client(scheduler: str, workers: int | None):
         import dask
 
         # Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap
-        # threshold: every large array of a window is then mapped and zeroed afresh (the Pleiades pair's
-        # windows: 8x the system time, twice the wall time); the windows hand freed memory back themselves
-        # (georay.reconstruct.worker.TRIM_EVERY)
+        # threshold: every large array of a window is then mapped and zeroed afresh (the Pleiades pair on two
+        # workers: 137 s, 141 s of it system time, against 54 s without); the windows hand freed memory back
+        # themselves (georay.reconstruct.worker.TRIM_EVERY)
         with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
             return Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None))
     if scheduler.startswith(("tcp://", "tls://", "ucx://")):
