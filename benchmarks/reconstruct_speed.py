@@ -22,13 +22,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 from georay.reconstruct import ReconstructJob, reconstruct
 from georay.progress import Reporter
 t0 = time.monotonic()
 res = reconstruct(ReconstructJob(**json.loads(sys.argv[1])), Reporter("quiet"))
 res["wall_s"] = time.monotonic() - t0
-res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+# VmHWM, this process's own peak: ru_maxrss would carry over the launcher's at exec (benchmarks/peers/measure.py)
+res["peak_rss_mb"] = next(float(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:")) / 1024
 print(json.dumps(res))
 """
 

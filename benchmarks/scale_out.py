@@ -16,7 +16,6 @@ import json
 import math
 import os
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -25,23 +24,30 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 from georay.reconstruct import ReconstructJob, reconstruct
 from georay.progress import Reporter
 spec = json.loads(sys.argv[1])
 t0 = time.monotonic()
 res = reconstruct(ReconstructJob(**spec), Reporter("quiet"))
 res["wall_s"] = time.monotonic() - t0
-res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+# VmHWM, this process's own peak: ru_maxrss would carry over the launcher's at exec (benchmarks/peers/measure.py)
+res["peak_rss_mb"] = next(float(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:")) / 1024
 print(json.dumps(res))
 """
+
+
+def own_peak_mb() -> float:
+    """This process's peak resident set since its exec (``VmHWM``, MB)."""
+    with open("/proc/self/status") as f:
+        return next(float(ln.split()[1]) for ln in f if ln.startswith("VmHWM:")) / 1024
 
 
 def worker_peaks(address: str) -> list[float]:
     from distributed import Client
 
     with Client(address) as client:
-        peaks = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        peaks = client.run(own_peak_mb)
     return sorted(peaks.values())
 
 
@@ -62,8 +68,7 @@ def main():
     ap.add_argument("--workdir", default=str(ROOT / "runs" / "bench_scale"))
     args = ap.parse_args()
 
-    from distributed import LocalCluster
-
+    from georay.reconstruct.scheduler import local_cluster
     from georay.synth import make_scene
 
     work = Path(args.workdir)
@@ -87,7 +92,7 @@ def main():
                          "s_per_window": res["window_seconds_median"]})
             print(json.dumps(rows[-1]), flush=True)
         for n in [int(m) for m in args.modes if m != "in-process"]:
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+            cluster = local_cluster(n)  # as `georay reconstruct --scheduler local` starts it
             try:
                 res = run_child(dict(spec, scheduler=cluster.scheduler_address))
                 peaks = worker_peaks(cluster.scheduler_address)

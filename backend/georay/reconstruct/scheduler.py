@@ -27,20 +27,28 @@ def _client(scheduler: str, workers: int | None):
     if scheduler == "threads":
         return Client(LocalCluster(processes=False, n_workers=1, threads_per_worker=n, dashboard_address=None))
     if scheduler == "local":
-        import dask
-
-        # Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap
-        # threshold: every large array of a window is then mapped and zeroed afresh (the Pleiades pair on two
-        # workers: 137 s, 141 s of it system time, against 54 s without); the windows hand freed memory back
-        # themselves (georay.reconstruct.worker.TRIM_EVERY)
-        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-            return Client(LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None))
+        return Client(local_cluster(n))
     if scheduler.startswith(("tcp://", "tls://", "ucx://")):
         try:
             return Client(scheduler, timeout="20s")
         except OSError as exc:
             raise BadInput(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
     raise BadInput(f"--scheduler {scheduler!r}: choose local, threads or a scheduler address tcp://HOST:PORT")
+
+
+def local_cluster(workers: int):
+    """A Dask ``LocalCluster`` of ``workers`` single-threaded worker processes for window tasks.
+
+    Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also fixes glibc's mmap
+    threshold: every large array of a window is then mapped and zeroed afresh (the Pleiades pair on two
+    workers: 137 s, 141 s of it system time, against 54 s without). These workers start without it; the
+    windows hand freed memory back themselves (:data:`georay.reconstruct.worker.TRIM_EVERY`).
+    """
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
 
 
 def execute(tasks: list[WindowTask], blocks: dict, writer: BlockWriter, scheduler: str | None,
