@@ -14,24 +14,13 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks" / "peers"))
 
-CHILD = r"""
-import json, sys, time
-from georay.reconstruct import ReconstructJob, reconstruct
-from georay.progress import Reporter
-t0 = time.monotonic()
-res = reconstruct(ReconstructJob(**json.loads(sys.argv[1])), Reporter("quiet"))
-res["wall_s"] = time.monotonic() - t0
-# VmHWM, this process's own peak: ru_maxrss would carry over the launcher's at exec (benchmarks/peers/measure.py)
-res["peak_rss_mb"] = next(float(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:")) / 1024
-print(json.dumps(res))
-"""
+from measure import reconstruct_measured  # noqa: E402
 
 
 def main():
@@ -54,11 +43,8 @@ def main():
             make_scene("L1", 9700, side, 3, scene)
         spec = dict(images=[str(scene / f"view_{i}.tif") for i in range(3)], out_dsm=str(scene / "dsm.tif"),
                     out_sigma=str(scene / "sigma.tif"), model=args.model, device=args.device)
-        t0 = time.monotonic()
-        out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(spec)], capture_output=True, text=True,
-                             check=True)
-        res = json.loads(out.stdout.strip().splitlines()[-1])
-        rows.append({"side_px": side, "wall_s": res["wall_s"], "process_s": time.monotonic() - t0,
+        res = reconstruct_measured(spec, scene / "log.txt")
+        rows.append({"side_px": side, "wall_s": res["wall_s"], "process_s": res["process_s"],
                      "peak_rss_mb": res["peak_rss_mb"], "windows": res["windows"],
                      "s_per_window": res["window_seconds_median"], "device": res["device"]})
         print(json.dumps(rows[-1]), flush=True)

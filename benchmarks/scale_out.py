@@ -16,44 +16,23 @@ import json
 import math
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks" / "peers"))
 
-CHILD = r"""
-import json, sys, time
-from georay.reconstruct import ReconstructJob, reconstruct
-from georay.progress import Reporter
-spec = json.loads(sys.argv[1])
-t0 = time.monotonic()
-res = reconstruct(ReconstructJob(**spec), Reporter("quiet"))
-res["wall_s"] = time.monotonic() - t0
-# VmHWM, this process's own peak: ru_maxrss would carry over the launcher's at exec (benchmarks/peers/measure.py)
-res["peak_rss_mb"] = next(float(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:")) / 1024
-print(json.dumps(res))
-"""
-
-
-def own_peak_mb() -> float:
-    """This process's peak resident set since its exec (``VmHWM``, MB)."""
-    with open("/proc/self/status") as f:
-        return next(float(ln.split()[1]) for ln in f if ln.startswith("VmHWM:")) / 1024
+from measure import high_water_kb, reconstruct_measured  # noqa: E402
 
 
 def worker_peaks(address: str) -> list[float]:
+    """Each worker process's own peak RSS (MB)."""
     from distributed import Client
 
     with Client(address) as client:
-        peaks = client.run(own_peak_mb)
-    return sorted(peaks.values())
-
-
-def run_child(spec: dict) -> dict:
-    out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(spec)], capture_output=True, text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+        peaks = client.run(high_water_kb)  # workers are spawned with this process's sys.path: measure imports
+    return sorted(v / 1024 for v in peaks.values())
 
 
 def main():
@@ -86,7 +65,7 @@ def main():
                     out_dsm=str(scene / "dsm.tif"), out_sigma=str(scene / "sigma.tif"), estimator=args.estimator,
                     model=args.model, sweep_steps=24, device="cpu")
         if "in-process" in args.modes:
-            res = run_child(spec)
+            res = reconstruct_measured(spec, scene / "log.txt")
             rows.append({"area": f, "side_px": side, "workers": "in-process", "wall_s": res["wall_s"],
                          "peak_rss_mb": [res["peak_rss_mb"]], "windows": res["windows"],
                          "s_per_window": res["window_seconds_median"]})
@@ -94,7 +73,7 @@ def main():
         for n in [int(m) for m in args.modes if m != "in-process"]:
             cluster = local_cluster(n)  # as `georay reconstruct --scheduler local` starts it
             try:
-                res = run_child(dict(spec, scheduler=cluster.scheduler_address))
+                res = reconstruct_measured(dict(spec, scheduler=cluster.scheduler_address), scene / "log.txt")
                 peaks = worker_peaks(cluster.scheduler_address)
             finally:
                 cluster.close()

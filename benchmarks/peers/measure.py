@@ -15,9 +15,11 @@ Peak memory is taken two ways, both measured, never estimated, both from /proc s
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -40,8 +42,9 @@ def _children_map():
     return kids
 
 
-def _high_water_kb(pid: int) -> float | None:
-    """``VmHWM`` (kB) of ``pid`` from /proc/<pid>/status, None when gone or not reported (a zombie)."""
+def high_water_kb(pid: int | str = "self") -> float | None:
+    """``VmHWM`` (kB) of ``pid`` (default: this process) from /proc/<pid>/status: its peak resident set since
+    its exec; None when gone or not reported (a zombie)."""
     try:
         with open(f"/proc/{pid}/status") as f:
             for line in f:
@@ -64,7 +67,7 @@ def _tree_rss_kb(root: int, high_water: dict | None = None) -> float:
                 total += int(f.read().split()[1]) * PAGE_KB
         except OSError:
             pass
-        if high_water is not None and (hwm := _high_water_kb(pid)) is not None:
+        if high_water is not None and (hwm := high_water_kb(pid)) is not None:
             high_water[pid] = max(high_water.get(pid, 0.0), hwm)
     return total
 
@@ -116,6 +119,28 @@ def run_measured(cmd, log: Path, env=None, cwd=None, timeout_s: float = 3600.0) 
             "peak_rss_mb": round(max(high_water.values(), default=0.0) / 1024, 1),
             "peak_tree_rss_mb": round(peak_tree[0] / 1024, 1), "wait4_maxrss_mb": round(usage.ru_maxrss / 1024, 1),
             "tail": tail(log)}
+
+
+RECONSTRUCT_CHILD = r"""
+import json, sys, time
+from georay.reconstruct import ReconstructJob, reconstruct
+from georay.progress import Reporter
+t0 = time.monotonic()
+res = reconstruct(ReconstructJob(**json.loads(sys.argv[1])), Reporter("quiet"))
+res["wall_s"] = time.monotonic() - t0
+print(json.dumps(res))
+"""
+
+
+def reconstruct_measured(spec: dict, log: Path, timeout_s: float = 3600.0) -> dict:
+    """``reconstruct`` of one job (``spec``: :class:`georay.reconstruct.ReconstructJob`'s fields) in a fresh
+    process, measured: its result, with ``wall_s`` (the reconstruction itself), ``process_s`` (with the
+    start-up) and ``peak_rss_mb`` (the process's own, :func:`run_measured`'s)."""
+    m = run_measured([sys.executable, "-c", RECONSTRUCT_CHILD, json.dumps(spec)], log, timeout_s=timeout_s)
+    if m["returncode"] != 0:
+        raise RuntimeError(f"reconstruct failed (exit {m['returncode']}; {log}):\n{m['tail']}")
+    res = next(json.loads(ln) for ln in reversed(log.read_text().splitlines()) if ln.startswith("{"))
+    return {**res, "process_s": m["wall_s"], "peak_rss_mb": m["peak_rss_mb"]}
 
 
 def tail(log: Path, lines: int = 15) -> str:
