@@ -11,6 +11,14 @@ def _huber(x, delta=1.0):
     return (a.clamp(max=delta) * (a - 0.5 * a.clamp(max=delta)))  # 0.5x² inside, linear outside
 
 
+def gaussian_nll(mu, sigma, target):
+    """Per pixel: the Gaussian negative log-likelihood of ``target`` under N(μ, σ²), μ detached (σ learns to
+    cover the error; the heights learn from their own losses), up to a constant."""
+    import torch
+
+    return 0.5 * ((mu.detach() - target) / sigma).square() + torch.log(sigma)
+
+
 def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
     """The six losses and their weighted sum (tensor ``total``); see :mod:`georay.training.train`."""
     import torch
@@ -42,7 +50,7 @@ def compute_losses(out: dict, batch: dict, weights: dict[str, float]) -> dict:
     losses["anc"] = (out["datum_rel_m"] - med_t).abs().mean()
 
     def nll(mu, sigma, target):
-        return mean(0.5 * ((mu.detach() - target) / sigma).square() + torch.log(sigma))
+        return mean(gaussian_nll(mu, sigma, target))
 
     losses["nll"] = (nll(out["height_rel_m"], out["sigma_m"], t) + nll(out["h_mv_rel_m"], out["sigma_mv_m"], t_rpc)
                      + nll(out["h_mono_m"], out["sigma_mono_m"], t_c)) / 3

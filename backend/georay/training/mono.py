@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from georay.errors import BadInput
+from georay.training.losses import gaussian_nll
 from georay.training.tiles import Tile, block_mean
 
 MONO_PREFIX = "mono."  # the parameters this stage trains
@@ -111,7 +112,7 @@ def mono_losses(model, batch: dict, weights: dict[str, float], shape_weight: flo
     t, m = batch["target_rel_m"], batch["target_valid"].float()
     n = m.sum().clamp_min(1.0)
     l1 = ((h - t).abs() * m).sum() / n
-    nll = ((0.5 * ((h.detach() - t) / sigma).square() + torch.log(sigma)) * m).sum() / n
+    nll = (gaussian_nll(h, sigma, t) * m).sum() / n
     spread = ((t.abs() * m).sum((1, 2)) / m.sum((1, 2)).clamp_min(1.0)).clamp_min(0.05)  # [B] m
     shape = ((r_std - t / spread[:, None, None]).abs() * m).sum() / n
     log_scale = (torch.log(scale) - torch.log(spread)).abs().mean()
