@@ -75,6 +75,11 @@ def test_splat_keeps_the_highest_point_per_cell():
     assert dsm[0, 0] == 3.0 and sig[0, 0] == pytest.approx(0.3)
     assert dsm[5, 5] == 2.0
     assert np.isfinite(dsm).sum() == 2  # the point outside the grid is dropped
+    # several values at once follow the same chosen point; a point with any value missing does not count
+    dsm, sig, w = splat_points(grid, x, y, np.array([1.0, 3.0, 2.0, 9.0]), np.array([0.1, 0.3, 0.2, 0.9]),
+                               np.array([7.0, np.nan, 5.0, 4.0]))
+    assert dsm[0, 0] == 1.0 and sig[0, 0] == pytest.approx(0.1) and w[0, 0] == 7.0
+    assert (dsm[5, 5], w[5, 5]) == (2.0, 5.0) and np.isfinite(w).sum() == 2
 
 
 def test_rays_cut_at_a_flat_surface_fill_the_grid(pair):

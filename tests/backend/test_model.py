@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from georay.camera.lattice import TOL_PX
 from georay.camera.rpc import ImageBias, disparity_rate
 from georay.camera.windows import source_window
 from georay.errors import BadInput
@@ -74,8 +75,9 @@ def test_ray_grid_is_the_rpc_projection_of_the_reference_ray(scene):
     lon, lat = ref.localize(col, row, h)
     qc, qr = s1.project(lon, lat, h)
     x, y = geo.grid[0, k, i, j]
-    assert abs((x + 1) / 2 * win.width + win.col0 - qc) < 1e-9
-    assert abs((y + 1) / 2 * win.height + win.row0 - qr) < 1e-9
+    # the rays reach the ground through the window's lattice (georay.camera.lattice), exact to TOL_PX
+    assert abs((x + 1) / 2 * win.width + win.col0 - qc) < TOL_PX
+    assert abs((y + 1) / 2 * win.height + win.row0 - qr) < TOL_PX
     # ρ (Eq. disprate) is the speed of the track along the hypotheses
     hc = scene["bracket"].centre_m
     rho, _ = disparity_rate(ref, s1, col, row, hc)

@@ -41,7 +41,11 @@ change. History:
   0.05² + (0.40 px·m)²), was √(σ² + (0.45 px·m)²)): this scene's windows already ran their coarse stage
   reduced, so only the σ sum changes;
 - the cross-view aggregator's group correlation as a product and a sum (was an einsum) and its 1×1×1
-  layers as 2-D convolutions (were ``Conv3d`` calls), for speed: the same sums.
+  layers as 2-D convolutions (were ``Conv3d`` calls), for speed: the same sums;
+- a window's rays and sub-rays reach the ground through a Chebyshev lattice of the reference camera's
+  inverse (``georay.camera.lattice``, checked against Newton in every window, within 1e-6 px) instead
+  of Newton per point, for speed: new sums, from float rounding only (on this scene the DSM moves by
+  at most 3.1e-5 m, one float32 step at its heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m).
 """
 
 import hashlib
@@ -54,8 +58,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "f3b2a074cde5f3fbdcba0d84b7c074148c055ed5a39c154b6f0d48eb189c28b0",
-    "sigma": "0ca4cf40ed0dcc921ca79c37f9c514464c9b2fb590d498daae0fd106ff6eaf16",
+    "dsm": "688bbace59a8fb03215baa4543c1da2b8a49bfdbf6f2b93e4bbfe47c2ed61e81",
+    "sigma": "682f972274181f0e772c10952cb86038533f2d3d1292b550c04f01a847fe1f6e",
 }
 SHAPE = (280, 303)
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from georay.camera.lattice import on_lattice
 from georay.camera.rpc import WGS84_A, WGS84_E2, RPCModel, disparity_rate
 from georay.errors import BadInput
 
@@ -227,7 +228,9 @@ def compute_ray_geometry(
                              f"step {ray_step_m}")
         offsets, step = ray_hypotheses(ray_centre_m, ray_step_m, k), float(ray_step_m)
         h = bracket.centre_m + offsets
-    lon, lat, ok = ref_rpc.localize(cols + 0 * h, rows + 0 * h, h, return_status=True)
+    # each ray on the ground: the lattice interpolant where it is exact (georay.camera.lattice), Newton else
+    (lon, lat), _ = on_lattice(lambda c, r, hh: ref_rpc.localize(c, r, hh), cols[0], rows[:, 0], h)
+    ok = np.isfinite(lon) & np.isfinite(lat)
     grids, valids, rhos, angles = [], [], [], []
     c_col = ref_window.col0 + 0.5 * ref_window.width
     c_row = ref_window.row0 + 0.5 * ref_window.height

@@ -21,23 +21,31 @@ from georay.grid import Grid
 warnings.filterwarnings("ignore", message="Dataset has no geotransform", module=r"rasterio\.fill")
 
 
-def splat_points(grid: Grid, x, y, z, s):
-    """Highest point per cell: (dsm, sigma) float32 arrays [H, W], NaN where no point fell."""
-    x, y, z, s = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (x, y, z, s))
-    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & np.isfinite(s)
+def splat_points(grid: Grid, x, y, z, *values):
+    """Highest point per cell: (dsm, *rasters) float32 [H, W], each value of that point, NaN where none fell.
+
+    A point counts where x, y, z and every value are finite; the cell's choice is made once for all
+    the values (one sort).
+    """
+    x, y, z = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (x, y, z))
+    values = [np.asarray(v, dtype=np.float64).reshape(-1) for v in values]
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    for v in values:
+        ok &= np.isfinite(v)
     row, col = grid.cell_of(x[ok], y[ok])
     inside = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
     flat = row[inside] * grid.width + col[inside]
-    zz, ss = z[ok][inside], s[ok][inside]
-    dsm = np.full(grid.height * grid.width, np.nan, dtype=np.float64)
-    sig = np.full(grid.height * grid.width, np.nan, dtype=np.float64)
+    columns = [z] + values
+    rasters = [np.full(grid.height * grid.width, np.nan, dtype=np.float64) for _ in columns]
     if flat.size:
+        zz = z[ok][inside]
         order = np.lexsort((zz, flat))  # by cell, then height: the last of each cell is the highest
         flat_o = flat[order]
         last = np.r_[flat_o[1:] != flat_o[:-1], True]
-        dsm[flat_o[last]] = zz[order][last]
-        sig[flat_o[last]] = ss[order][last]
-    return dsm.reshape(grid.height, grid.width).astype(np.float32), sig.reshape(grid.height, grid.width).astype(np.float32)
+        cells, chosen = flat_o[last], order[last]
+        for raster, v in zip(rasters, columns):
+            raster[cells] = v[ok][inside][chosen]
+    return tuple(r.reshape(grid.height, grid.width).astype(np.float32) for r in rasters)
 
 
 def fill_values(values: np.ndarray, valid: np.ndarray, max_distance_px: float) -> np.ndarray:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from georay.camera.lattice import on_lattice
 from georay.camera.rpc import RPCModel
 from georay.camera.views import View
 from georay.camera.windows import source_window
@@ -156,16 +157,19 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
     offs = (np.arange(sub) + 0.5) / sub
     cols = (c0 + stride * (np.arange(ow)[:, None] + offs[None, :])).reshape(-1)
     rows = (r0 + stride * (np.arange(oh)[:, None] + offs[None, :])).reshape(-1)
-    CC, RR = np.meshgrid(cols, rows)
     H, S = upsample_heights(height, sigma, sub)
     ramp = np.outer(blend_ramp(oh, task.overlap_px // stride), blend_ramp(ow, task.overlap_px // stride))
     W = np.repeat(np.repeat(ramp, sub, 0), sub, 1)
     ok = np.isfinite(H) & np.isfinite(S)
-    lon, lat = task.ref_rpc.localize(CC[ok], RR[ok], H[ok])
-    x, y = lonlat_to_utm(lon, lat, task.grid.epsg)
+    fill = float(H[ok].mean()) if ok.any() else 0.5 * (task.bracket[0] + task.bracket[1])
+
+    def to_grid(c, r, hh):  # sub-ray → easting, northing; through the lattice where it is exact
+        return lonlat_to_utm(*task.ref_rpc.localize(c, r, hh), task.grid.epsg)
+
+    (X, Y), _ = on_lattice(to_grid, cols, rows, np.where(ok, H, fill))
+    x, y = X[ok], Y[ok]
     box = task.grid.subgrid(*task.cells)
-    dsm, sig = splat_points(box, x, y, H[ok], S[ok])
-    _, wcell = splat_points(box, x, y, H[ok], W[ok])  # the blend weight of each cell's chosen ray
+    dsm, sig, wcell = splat_points(box, x, y, H[ok], S[ok], W[ok])  # with the blend weight of each cell's ray
     hit = np.isfinite(dsm)
     dsm, sig = fill_small_gaps(dsm, sig, FILL_PX)
     wcell = fill_values(np.nan_to_num(wcell, nan=0.0), hit, FILL_PX)
