@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from georay.camera.geodesy import lonlat_to_utm, utm_epsg
-from georay.camera.lattice import RayLattice, lagrange_matrix, lobatto, on_lattice
+from georay.camera.lattice import RayLattice, lagrange_matrix, lobatto, localize_rays, on_lattice
 from georay.camera.rpc_readers import load_rpc
 
 from .conftest import RPC_FILES
@@ -36,6 +36,8 @@ def test_lattice_localizes_vendor_rpcs_within_a_millionth_of_a_pixel(name, where
     assert np.abs(back_c - cc).max() < 1e-6 and np.abs(back_r - rr).max() < 1e-6
     exact_lon, exact_lat = rpc.localize(cc + 0 * h, rr + 0 * h, h)
     assert np.abs(lon - exact_lon).max() < 1e-10 and np.abs(lat - exact_lat).max() < 1e-10  # degrees: ~10 µm
+    lon2, lat2 = localize_rays(rpc, cols, rows, h)
+    assert np.abs(lon2 - exact_lon).max() < 1e-10 and np.abs(lat2 - exact_lat).max() < 1e-10
 
 
 def test_lattice_grids_sub_rays_to_utm_within_a_micrometre():
@@ -45,13 +47,31 @@ def test_lattice_grids_sub_rays_to_utm_within_a_micrometre():
     rows = rpc.row_off + 0.5 * (np.arange(320) + 0.5)
     h = rpc.h_off + np.random.default_rng(1).uniform(-150, 150, (320, 320))
 
-    def to_utm(c, r, hh):
-        return lonlat_to_utm(*rpc.localize(c, r, hh), epsg)
-
-    (x, y), interpolated = on_lattice(to_utm, cols, rows, h)
+    _, _, x, y = localize_rays(rpc, cols, rows, h, epsg)
     cc, rr = np.meshgrid(cols, rows)
-    ex, ey = to_utm(cc, rr, h)
-    assert interpolated and np.abs(x - ex).max() < 1e-6 and np.abs(y - ey).max() < 1e-6
+    ex, ey = lonlat_to_utm(*rpc.localize(cc, rr, h), epsg)
+    assert np.abs(x - ex).max() < 1e-6 and np.abs(y - ey).max() < 1e-6
+
+
+def test_a_ray_the_lattice_gets_wrong_is_localised_by_newton(monkeypatch):
+    """Near a fold of an RPC (far outside its height scale) the interpolant can be off at a few rays
+    that its check points miss: every ray is seen again, and those go to Newton."""
+    rpc = load_rpc(RPC_FILES / "rpc_WV3.xml")
+    cols, rows, h = _window_rays(rpc, 0.3, bracket_m=200.0)
+    interpolate = RayLattice.__call__
+
+    def off_at_some_rays(self, c, r, hh):
+        out = interpolate(self, c, r, hh)
+        if np.shape(hh) != h.shape:  # the lattice's own check: left alone
+            return out
+        out[0][3, 10:20, 40] += 1e-6  # ~0.1 m, hundreds of pixels' worth of 1e-6 px
+        return out
+
+    monkeypatch.setattr(RayLattice, "__call__", off_at_some_rays)
+    lon, lat = localize_rays(rpc, cols, rows, h)
+    cc, rr = np.meshgrid(cols, rows)
+    exact_lon, _ = rpc.localize(cc + 0 * h, rr + 0 * h, h)
+    assert np.abs(lon - exact_lon).max() < 1e-10
 
 
 def test_lagrange_basis_is_one_at_its_node_and_reproduces_a_cubic():

@@ -43,9 +43,10 @@ change. History:
 - the cross-view aggregator's group correlation as a product and a sum (was an einsum) and its 1×1×1
   layers as 2-D convolutions (were ``Conv3d`` calls), for speed: the same sums;
 - a window's rays and sub-rays reach the ground through a Chebyshev lattice of the reference camera's
-  inverse (``georay.camera.lattice``, checked against Newton in every window, within 1e-6 px) instead
-  of Newton per point, for speed: new sums, from float rounding only (on this scene the DSM moves by
-  at most 3.1e-5 m, one float32 step at its heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m).
+  inverse (``georay.camera.lattice``: checked against Newton in every window, then every ray seen again
+  by the camera, Newton for any ray not within 1e-6 px) instead of Newton per ray, for speed: new sums,
+  from float rounding only (on this scene the DSM moves by at most 3.1e-5 m, one float32 step at its
+  heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m).
 """
 
 import hashlib
@@ -58,8 +59,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "688bbace59a8fb03215baa4543c1da2b8a49bfdbf6f2b93e4bbfe47c2ed61e81",
-    "sigma": "682f972274181f0e772c10952cb86038533f2d3d1292b550c04f01a847fe1f6e",
+    "dsm": "1252affe54afc8a59b1dee49392a513ca124bb9ede143790c8841bf5866c6c4d",
+    "sigma": "6764cb818840165794aa637095f53f5a7280388593f79c2ce55955093bd290a4",
 }
 SHAPE = (280, 303)
 

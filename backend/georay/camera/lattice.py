@@ -10,9 +10,13 @@ polynomial in the height per node column, its coefficients interpolated across t
 It is exact only where it can show it: ``fit`` compares the interpolant with the exact map at points
 between the nodes and gives up (returns None) unless every output is within ``tol_px`` (10⁻⁶) of one
 reference pixel's change of that output, or when the map has no value at a node (a ray that does not
-converge). :func:`on_lattice` then falls back to the exact map everywhere. On the RPCs of the
-Pleiades pair and of SatGauge-synth the interpolant is within ~10⁻⁸ px (``tests/backend/test_lattice.py``);
-the network's float32 sampling grids resolve ~10⁻⁵ px.
+converge). :func:`on_lattice` then falls back to the exact map everywhere. :func:`localize_rays`, the
+reference camera's rays on the ground, also sees every interpolated point again through the camera and
+localises by Newton each ray whose point does not land within ``tol_px`` of its pixel. On the RPCs of
+the Pleiades pair and of SatGauge-synth the interpolant is typically within ~10⁻⁸ px of Newton; near a
+fold of an RPC far outside its height normalisation (a validation L3 tile, ±150 m around a 62 m height
+scale) a few hundred rays of a window are off by up to 0.02 px and go to Newton. The network's float32
+sampling grids resolve ~10⁻⁵ px.
 """
 
 from __future__ import annotations
@@ -148,3 +152,36 @@ def on_lattice(fn: Map, cols, rows, h, nodes: tuple[int, ...] = NODES) -> tuple[
     cc, rr = np.meshgrid(cols, rows)
     shape = np.broadcast_shapes(cc.shape, h.shape)
     return tuple(fn(np.broadcast_to(cc, shape), np.broadcast_to(rr, shape), np.broadcast_to(h, shape))), False
+
+
+def localize_rays(rpc, cols, rows, h, epsg: int | None = None) -> tuple[np.ndarray, ...]:
+    """Ground points of the rays through cols [W] × rows [H] at heights h [..., H, W]: (lon, lat[, x, y]).
+
+    Through the lattice where it is exact, and then every ray is seen again by the camera: a ray whose
+    point does not project back within ``TOL_PX`` (near a fold of an RPC far outside its height
+    normalisation, where the inverse is not smooth) is localised by Newton, as is every ray where
+    the lattice does not hold. Newton's NaN (no convergence) stays NaN.
+
+    Args:
+        rpc: the reference :class:`georay.camera.rpc.RPCModel`.
+        epsg: also easting and northing (m) in this CRS (PROJ at the nodes).
+    """
+    from georay.camera.geodesy import lonlat_to_utm
+
+    def exact(c, r, hh):
+        lon, lat = rpc.localize(c, r, hh)
+        return (lon, lat) if epsg is None else (lon, lat, *lonlat_to_utm(lon, lat, epsg))
+
+    out, interpolated = on_lattice(exact, cols, rows, h)
+    if not interpolated:
+        return out
+    back_c, back_r = rpc.project(out[0], out[1], h)
+    cc, rr = np.meshgrid(np.asarray(cols, np.float64), np.asarray(rows, np.float64))
+    cc, rr = np.broadcast_to(cc, back_c.shape), np.broadcast_to(rr, back_c.shape)
+    with np.errstate(invalid="ignore"):
+        off = ~((np.abs(back_c - cc) <= TOL_PX) & (np.abs(back_r - rr) <= TOL_PX))
+    if off.any():
+        hh = np.broadcast_to(np.asarray(h, np.float64), off.shape)
+        for o, v in zip(out, exact(cc[off], rr[off], hh[off])):
+            o[off] = v
+    return out

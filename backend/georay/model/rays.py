@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from georay.camera.lattice import on_lattice
+from georay.camera.lattice import localize_rays
 from georay.camera.rpc import WGS84_A, WGS84_E2, RPCModel, disparity_rate
 from georay.errors import BadInput
 
@@ -229,7 +229,7 @@ def compute_ray_geometry(
         offsets, step = ray_hypotheses(ray_centre_m, ray_step_m, k), float(ray_step_m)
         h = bracket.centre_m + offsets
     # each ray on the ground: the lattice interpolant where it is exact (georay.camera.lattice), Newton else
-    (lon, lat), _ = on_lattice(lambda c, r, hh: ref_rpc.localize(c, r, hh), cols[0], rows[:, 0], h)
+    lon, lat = localize_rays(ref_rpc, cols[0], rows[:, 0], h)
     ok = np.isfinite(lon) & np.isfinite(lat)
     grids, valids, rhos, angles = [], [], [], []
     c_col = ref_window.col0 + 0.5 * ref_window.width

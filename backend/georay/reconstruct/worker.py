@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from georay.camera.lattice import on_lattice
+from georay.camera.lattice import localize_rays
 from georay.camera.rpc import RPCModel
 from georay.camera.views import View
 from georay.camera.windows import source_window
@@ -148,8 +148,6 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
         cell, its σ, its blend weight and its gain (None without ``gain``), small gaps filled,
         NaN elsewhere.
     """
-    from georay.camera.geodesy import lonlat_to_utm
-
     c0, r0, w, h = task.window
     oh, ow = height.shape
     gsd = gsd_m(task.ref_rpc, (c0 + w / 2, r0 + h / 2), 0.5 * (task.bracket[0] + task.bracket[1]), task.grid.epsg)
@@ -162,11 +160,8 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
     W = np.repeat(np.repeat(ramp, sub, 0), sub, 1)
     ok = np.isfinite(H) & np.isfinite(S)
     fill = float(H[ok].mean()) if ok.any() else 0.5 * (task.bracket[0] + task.bracket[1])
-
-    def to_grid(c, r, hh):  # sub-ray → easting, northing; through the lattice where it is exact
-        return lonlat_to_utm(*task.ref_rpc.localize(c, r, hh), task.grid.epsg)
-
-    (X, Y), _ = on_lattice(to_grid, cols, rows, np.where(ok, H, fill))
+    # sub-rays → easting, northing: through the lattice where it is exact (georay.camera.lattice)
+    _, _, X, Y = localize_rays(task.ref_rpc, cols, rows, np.where(ok, H, fill), task.grid.epsg)
     x, y = X[ok], Y[ok]
     box = task.grid.subgrid(*task.cells)
     dsm, sig, wcell = splat_points(box, x, y, H[ok], S[ok], W[ok])  # with the blend weight of each cell's ray
