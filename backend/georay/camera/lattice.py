@@ -46,19 +46,11 @@ def gauss(lo: float, hi: float, n: int) -> np.ndarray:
 
 
 def lagrange_matrix(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """[len(x), len(nodes)] Lagrange basis of ``nodes`` at ``x`` (barycentric form; exact at a node)."""
-    nodes, x = np.asarray(nodes, np.float64), np.asarray(x, np.float64)
-    diff = nodes[:, None] - nodes[None, :]
-    np.fill_diagonal(diff, 1.0)
-    w = 1.0 / diff.prod(axis=1)
-    d = x[:, None] - nodes[None, :]
-    at = d == 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        m = w / d
-        m /= m.sum(axis=1, keepdims=True)
-    rows = at.any(axis=1)
-    m[rows] = at[rows].astype(np.float64)
-    return m
+    """[len(x), len(nodes)] Lagrange basis of ``nodes`` at ``x`` (SciPy's barycentric form; exact at a node)."""
+    from scipy.interpolate import BarycentricInterpolator
+
+    nodes = np.asarray(nodes, np.float64)
+    return BarycentricInterpolator(nodes, np.eye(nodes.size))(np.asarray(x, np.float64))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,7 +117,7 @@ class RayLattice:
         t = (np.asarray(h, np.float64) - self.h_mid) / self.h_half
         out = []
         for f in fields:
-            acc = f[-1] + 0.0 * t
+            acc = np.array(np.broadcast_to(f[-1], np.broadcast_shapes(f[-1].shape, t.shape)))
             for a in f[-2::-1]:  # Horner
                 acc *= t
                 acc += a

@@ -35,16 +35,16 @@ def splat_points(grid: Grid, x, y, z, *values):
     row, col = grid.cell_of(x[ok], y[ok])
     inside = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
     flat = row[inside] * grid.width + col[inside]
+    index = np.flatnonzero(ok)[inside]  # the points that count, in the cells' order below
     columns = [z] + values
     rasters = [np.full(grid.height * grid.width, np.nan, dtype=np.float64) for _ in columns]
     if flat.size:
-        zz = z[ok][inside]
-        order = np.lexsort((zz, flat))  # by cell, then height: the last of each cell is the highest
+        order = np.lexsort((z[index], flat))  # by cell, then height: the last of each cell is the highest
         flat_o = flat[order]
         last = np.r_[flat_o[1:] != flat_o[:-1], True]
-        cells, chosen = flat_o[last], order[last]
+        cells, chosen = flat_o[last], index[order[last]]
         for raster, v in zip(rasters, columns):
-            raster[cells] = v[ok][inside][chosen]
+            raster[cells] = v[chosen]
     return tuple(r.reshape(grid.height, grid.width).astype(np.float32) for r in rasters)
 
 
