@@ -6,7 +6,7 @@ the true cameras, so even a method that matched every pixel exactly would put ea
 where the *delivered* rays meet: the reference view's delivered ray through the pixel that sees it,
 at the height where the source views' delivered rays agree along their epipolar lines (the across-
 epipolar part of their bias is what a relative pointing correction removes). To first order that
-is one displacement (ΔE, ΔN, Δh) per tile, from the views' Jacobians at the tile centre:
+is one displacement (ΔE, ΔN, Δh) per tile, from the views' Jacobians at the tile centre (the RPCs' own):
 
     J₀ ΔX = −b₀ (the reference ray), then the height along it minimising Σᵢ ((Jᵢ ΔX + bᵢ)·eᵢ)²,
 
@@ -27,40 +27,26 @@ from pathlib import Path
 
 import numpy as np
 
-STEP_M = 1.0  # central differences of the projections (m)
-
-
-def _projection_jacobian(rpc, epsg: int, e: float, n: float, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """(q [2] px, J [2, 3] px per m of easting, northing, height) of ``rpc`` at one UTM point."""
-    from georay.camera.geodesy import utm_to_lonlat
-
-    def q(de, dn, dh):
-        lon, lat = utm_to_lonlat(np.array([e + de]), np.array([n + dn]), epsg)
-        c, r = rpc.project(lon, lat, np.array([h + dh]))
-        return np.array([c[0], r[0]])
-
-    s = STEP_M
-    cols = [(q(s, 0, 0) - q(-s, 0, 0)) / (2 * s), (q(0, s, 0) - q(0, -s, 0)) / (2 * s),
-            (q(0, 0, s) - q(0, 0, -s)) / (2 * s)]
-    return q(0, 0, 0), np.stack(cols, axis=1)
-
 
 def delivered_displacement(scene: dict) -> np.ndarray:
     """(ΔE, ΔN, Δh) m: where a perfect match through the delivered RPCs puts the tile centre's point.
 
     Height in the RPC frame relative to the truth's plus the datum offset (the datum is added apart).
+    The views' Jacobians are the RPCs' own (:meth:`georay.camera.rpc.RPCModel.ground_jacobian`, in
+    degrees and metres), the displacement is taken to UTM by PROJ.
     """
+    from georay.camera.geodesy import lonlat_to_utm
     from georay.camera.rpc import ImageBias, RPCModel
 
     c = scene["centre"]
-    h = c["h_m"] + scene["datum_offset_m"]["total"]
+    lon, lat, h = np.array([c["lon"]]), np.array([c["lat"]]), np.array([c["h_m"] + scene["datum_offset_m"]["total"]])
     jac, bias = [], []
     for v in scene["views"]:
-        q, J = _projection_jacobian(RPCModel.from_dict(v["rpc_unbiased"]), scene["utm_epsg"], c["utm_x_m"],
-                                    c["utm_y_m"], h)
-        bc, br = ImageBias.from_dict(v["bias"]["total"]).apply(q[0], q[1])
-        jac.append(J)
-        bias.append(np.array([bc - q[0], br - q[1]]))
+        rpc = RPCModel.from_dict(v["rpc_unbiased"])
+        qc, qr = rpc.project(lon, lat, h)
+        bc, br = ImageBias.from_dict(v["bias"]["total"]).apply(qc[0], qr[0])
+        jac.append(rpc.ground_jacobian(lon, lat, h)[0])  # [2, 3]: px per degree of lon, lat; px per m
+        bias.append(np.array([bc - qc[0], br - qr[0]]))
     x0 = -np.linalg.lstsq(jac[0], bias[0], rcond=None)[0]  # a point of the reference's delivered ray
     ray = np.linalg.svd(jac[0])[2][-1]
     ray = ray / ray[2]  # the ray's direction, per metre of height
@@ -70,15 +56,17 @@ def delivered_displacement(scene: dict) -> np.ndarray:
         rho = float(np.linalg.norm(g))
         num -= float((J @ x0 + b) @ (g / rho)) * rho
         den += rho * rho
-    return x0 + (num / den) * ray
+    d_lon, d_lat, d_h = x0 + (num / den) * ray
+    e0, n0 = lonlat_to_utm(lon, lat, scene["utm_epsg"])
+    e1, n1 = lonlat_to_utm(lon + d_lon, lat + d_lat, scene["utm_epsg"])
+    return np.array([float(e1[0] - e0[0]), float(n1[0] - n0[0]), float(d_h)])
 
 
-def perfect_dsm(tile: Path) -> tuple[np.ndarray, dict, np.ndarray]:
+def perfect_dsm(tile: Path, scene: dict) -> tuple[np.ndarray, dict, np.ndarray]:
     """The truth DSM as a perfect match through the delivered RPCs gives it: (DSM, profile, (ΔE, ΔN, Δh))."""
     import rasterio
     from scipy import ndimage
 
-    scene = json.loads((tile / "scene.json").read_text())
     d_e, d_n, d_h = delivered_displacement(scene)
     with rasterio.open(tile / "truth_dsm.tif") as ds:
         z = ds.read(1).astype(np.float64)
@@ -99,7 +87,7 @@ def score_tile(tile: Path) -> dict:
 
     scene = json.loads((tile / "scene.json").read_text())
     truth = synthetic_tile(tile, scene["tier"], scene["seed"], scene["size_px"][0])  # the area every view sees
-    dsm, profile, shift = perfect_dsm(tile)
+    dsm, profile, shift = perfect_dsm(tile, scene)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "perfect_dsm.tif"
         with rasterio.open(path, "w", **profile) as ds:
