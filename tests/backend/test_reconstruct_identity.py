@@ -46,10 +46,7 @@ change. History:
   inverse (``georay.camera.lattice``: checked against Newton in every window, then every ray seen again
   by the camera, Newton for any ray not within 1e-6 px) instead of Newton per ray, for speed: new sums,
   from float rounding only (on this scene the DSM moves by at most 3.1e-5 m, one float32 step at its
-  heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m);
-- the lattice's Lagrange basis from SciPy's barycentric interpolator instead of a hand-written copy of it:
-  new sums from float rounding (against the code before the lattice, the DSM still within 3.1e-5 m, now in
-  1 548 cells).
+  heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m).
 """
 
 import hashlib
@@ -62,8 +59,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "d0efde68fad43710dc847c48b10479fae3f08ed395e2d6e9e153b09b8040ac7b",
-    "sigma": "043394f626c0accfd7418f1af03625b3c57dd4c920dfac63d332d4e402ffd59e",
+    "dsm": "1252affe54afc8a59b1dee49392a513ca124bb9ede143790c8841bf5866c6c4d",
+    "sigma": "6764cb818840165794aa637095f53f5a7280388593f79c2ce55955093bd290a4",
 }
 SHAPE = (280, 303)
 

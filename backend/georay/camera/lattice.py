@@ -46,11 +46,23 @@ def gauss(lo: float, hi: float, n: int) -> np.ndarray:
 
 
 def lagrange_matrix(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """[len(x), len(nodes)] Lagrange basis of ``nodes`` at ``x`` (SciPy's barycentric form; exact at a node)."""
-    from scipy.interpolate import BarycentricInterpolator
+    """[len(x), len(nodes)] Lagrange basis of ``nodes`` at ``x`` (barycentric form; exact at a node).
 
-    nodes = np.asarray(nodes, np.float64)
-    return BarycentricInterpolator(nodes, np.eye(nodes.size))(np.asarray(x, np.float64))
+    Not SciPy's ``BarycentricInterpolator``: it permutes the nodes at random for its weights, so its
+    float rounding differs from call to call, and a vertical shift would no longer give the same bits.
+    """
+    nodes, x = np.asarray(nodes, np.float64), np.asarray(x, np.float64)
+    diff = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(diff, 1.0)
+    w = 1.0 / diff.prod(axis=1)
+    d = x[:, None] - nodes[None, :]
+    at = d == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = w / d
+        m /= m.sum(axis=1, keepdims=True)
+    rows = at.any(axis=1)
+    m[rows] = at[rows].astype(np.float64)
+    return m
 
 
 @dataclasses.dataclass(frozen=True)
