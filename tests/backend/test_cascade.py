@@ -337,3 +337,33 @@ def test_training_samples_of_every_stage_stack_into_one_batch(tmp_path):
     assert sampler.draw_views() in (2, 3)
     with pytest.raises(Exception, match="views"):
         TileSampler([tile], dataclasses.replace(SamplerConfig(), views=(2, 5)), K, 2)
+
+
+def test_refinements_with_their_own_k_train_in_batches_of_one_stage(tmp_path):
+    """cascade.refine_hypotheses = K': a refinement sample gets K' hypotheses at the refinements'
+    spacing, a coarse one K, and a batch is all of one stage, so that its samples stack."""
+    from georay.model.network import collate
+    from georay.training.tiles import SamplerConfig, TileSampler, build_sample, load_tile
+
+    from .model_scenes import make_tile
+
+    tile = load_tile(make_tile(tmp_path / "t", seed=4, size=160))
+    k_ref = K // 2
+    cascade = CascadeConfig(enabled=True, refine_hypotheses=k_ref)
+    sampler = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48, refine_p=0.5, views=(2, 3),
+                                                refine_levels=(1, 2)), K, 2, seed=3, cascade=cascade)
+    stages = set()
+    for _ in range(8):
+        refine = sampler.draw_refine()
+        specs = [sampler.spec(3, refine) for _ in range(3)]
+        assert {s.ray_centre_m is not None for s in specs} == {refine}
+        ks = {sampler.hypotheses(s) for s in specs}
+        assert ks == ({k_ref} if refine else {K})
+        batch = collate([build_sample(s, sampler.hypotheses(s), 2) for s in specs])
+        assert batch["offsets_m"].shape[1] == ks.pop()
+        stages.add(refine)
+    assert stages == {True, False}
+    # without a K' of their own, a sample draws its stage itself, as before
+    plain = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48, refine_p=0.5), K, 2, seed=3,
+                        cascade=CascadeConfig(enabled=True))
+    assert {plain.hypotheses(plain.spec(2)) for _ in range(6)} == {K}

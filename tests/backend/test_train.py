@@ -47,7 +47,7 @@ AFTER_TRAINING = {"cascade": {"min_coarse_level": 2}}
 
 @pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
                                   "embedded_default_stage2.json", "transfer_stage_a.json", "transfer_stage_b.json",
-                                  "transfer_stage_c.json", "transfer_stage_d.json"])
+                                  "transfer_stage_c.json", "transfer_stage_d.json", "transfer_stage_e.json"])
 def test_shipped_configs_build_their_models(name, tmp_path):
     from pathlib import Path
 
@@ -307,3 +307,17 @@ def test_training_on_a_synth_tile(tmp_path):
     res = train(config(tmp_path / "L1_7", tmp_path / "run", steps=2, sampler={"ref_crop_px": 32, "src_crop_px": 64}))
     lines = [json.loads(x) for x in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
     assert res["steps"] == 2 and lines[-1]["C_trk_m"] <= 1e-4
+
+
+def test_training_with_refinements_of_their_own_k(tiles, tmp_path):
+    """A model whose refinements search K' < K hypotheses trains on batches of one stage each, with
+    C_trk and C_inv monitored on either kind."""
+    model = dict(TINY_MODEL, cascade={"enabled": True, "refine_hypotheses": 6})
+    res = train(config(tiles, tmp_path / "run", model=model,
+                       sampler={"ref_crop_px": 32, "src_crop_px": 48, "refine_p": 0.5,
+                                "refine_levels": [1, 2]}))
+    lines = [json.loads(x) for x in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in lines] == [1, 2, 3, 4] and all(np.isfinite(r["loss_total"]) for r in lines)
+    assert all(r["C_trk_m"] <= 1e-4 and r["C_inv"] <= 1e-5 for r in lines if "C_trk_m" in r)
+    trained, _ = load_model(res["model"])
+    assert trained.cfg.cascade.refine_hypotheses == 6

@@ -232,10 +232,22 @@ class TileSampler:
         centre = 0.5 * (lo + hi) + rng.uniform(-cfg.bracket_jitter, cfg.bracket_jitter) * half
         return Bracket(centre - half, centre + half)
 
-    def spec(self, num_views: int | None = None) -> SampleSpec:
+    def draw_refine(self) -> bool:
+        """Whether the next sample (or batch, see :meth:`spec`) is a refinement stage."""
+        return self.cascade is not None and self.rng.random() < self.cfg.refine_p
+
+    def hypotheses(self, spec: SampleSpec) -> int:
+        """K of a sample: the refinements' own (``cascade.refine_hypotheses``) for a refinement sample, else K."""
+        if spec.ray_centre_m is not None and self.cascade is not None and self.cascade.refine_hypotheses:
+            return self.cascade.refine_hypotheses
+        return self.k
+
+    def spec(self, num_views: int | None = None, refine: bool | None = None) -> SampleSpec:
+        """One sample's crop, cameras, bracket and stage; ``refine``: the stage drawn for its whole
+        batch (a batch's samples stack only with one K), or None to draw it here."""
         cfg, rng, s = self.cfg, self.rng, self.cfg.ref_crop_px
         n = num_views or self.views_range[0]
-        refine = self.cascade is not None and rng.random() < cfg.refine_p
+        refine = self.draw_refine() if refine is None else refine and self.cascade is not None
         level = int(rng.choice(cfg.refine_levels)) if refine else 1
         for attempt in range(3):  # a coarse sample: the level inference would choose for its bracket
             tile, col0, row0, truth_full = self._crop(s * level, n)
@@ -306,7 +318,8 @@ class TileSampler:
         return reduce(img, level), rpc_l, win_l
 
     def sample(self, num_views: int | None = None) -> dict[str, torch.Tensor]:
-        return build_sample(self.spec(num_views), self.k, self.stride)
+        spec = self.spec(num_views)
+        return build_sample(spec, self.hypotheses(spec), self.stride)
 
 
 def build_sample(spec: SampleSpec, num_hypotheses: int, stride: int, delta_m: float = 0.0) -> dict[str, torch.Tensor]:

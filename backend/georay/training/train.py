@@ -201,7 +201,7 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio))
-    k, stride = model_cfg.num_hypotheses, model_cfg.backbone.stride
+    stride = model_cfg.backbone.stride
     sampler, next_batch, loss_fn = _stage(cfg, tiles, model_cfg, device)
     start = 0
     if cfg.init and not resume:
@@ -234,7 +234,8 @@ def train(cfg: TrainConfig, reporter=None, resume: bool = False) -> dict:
                 rec = _log_record(done, opt.param_groups[0]["lr"], gnorm, times[-cfg.log_every:], losses)
                 rec["skipped_batches"] = skipped
                 if cfg.stage == "full" and (done % cfg.monitor_every == 0 or done == cfg.steps):
-                    rec.update(monitor_identities(model, specs[0], k, stride, device, float(mon_rng.uniform(-7, 7))))
+                    rec.update(monitor_identities(model, specs[0], sampler.hypotheses(specs[0]), stride, device,
+                                                  float(mon_rng.uniform(-7, 7))))
                 log_file.write(json.dumps(rec) + "\n")
                 log_file.flush()
                 last = rec
@@ -268,8 +269,11 @@ def _stage(cfg: TrainConfig, tiles, model_cfg, device):
 
     def next_batch():
         n_views = sampler.draw_views()
-        specs = [sampler.spec(n_views) for _ in range(cfg.batch_size)]
-        return {key: v.to(device) for key, v in collate([build_sample(s, k, stride) for s in specs]).items()}, specs
+        # refinements with their own K: one stage for the whole batch (its samples stack only with one K)
+        refine = sampler.draw_refine() if model_cfg.cascade.refine_hypotheses else None
+        specs = [sampler.spec(n_views, refine) for _ in range(cfg.batch_size)]
+        samples = [build_sample(s, sampler.hypotheses(s), stride) for s in specs]
+        return {key: v.to(device) for key, v in collate(samples).items()}, specs
 
     return sampler, next_batch, lambda model, batch: compute_losses(model(batch), batch, cfg.loss_weights)
 
