@@ -354,16 +354,18 @@ def test_refinements_with_their_own_k_train_in_batches_of_one_stage(tmp_path):
                                                 refine_levels=(1, 2)), K, 2, seed=3, cascade=cascade)
     stages = set()
     for _ in range(8):
-        refine = sampler.draw_refine()
-        specs = [sampler.spec(3, refine) for _ in range(3)]
-        assert {s.ray_centre_m is not None for s in specs} == {refine}
+        specs = sampler.batch_specs(3, 3)
+        refine = {s.ray_centre_m is not None for s in specs}
+        assert len(refine) == 1  # one stage a batch
         ks = {sampler.hypotheses(s) for s in specs}
-        assert ks == ({k_ref} if refine else {K})
+        assert ks == ({k_ref} if refine == {True} else {K})
         batch = collate([build_sample(s, sampler.hypotheses(s), 2) for s in specs])
         assert batch["offsets_m"].shape[1] == ks.pop()
-        stages.add(refine)
+        stages |= refine
     assert stages == {True, False}
-    # without a K' of their own, a sample draws its stage itself, as before
-    plain = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48, refine_p=0.5), K, 2, seed=3,
-                        cascade=CascadeConfig(enabled=True))
-    assert {plain.hypotheses(plain.spec(2)) for _ in range(6)} == {K}
+    # without a K' of their own, samples draw their stages one by one, as before: mixed batches of one K
+    plain = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48, refine_p=0.5, refine_levels=(1, 2)),
+                        K, 2, seed=3, cascade=CascadeConfig(enabled=True))
+    specs = [s for _ in range(4) for s in plain.batch_specs(4, 2)]
+    assert {plain.hypotheses(s) for s in specs} == {K}
+    assert any(len({s.ray_centre_m is not None for s in specs[i:i + 4]}) == 2 for i in range(0, 16, 4))

@@ -311,14 +311,17 @@ def test_training_on_a_synth_tile(tmp_path):
 
 
 def test_training_with_refinements_of_their_own_k(tiles, tmp_path):
-    """A model whose refinements search K' < K hypotheses trains on batches of one stage each, with
-    C_trk and C_inv monitored on either kind."""
+    """A model whose refinements search K' < K hypotheses trains on refinement batches of K' per ray,
+    with C_trk and C_inv monitored on them (every batch a refinement here; the mix of stages is the
+    sampler's test in test_cascade.py)."""
     model = dict(TINY_MODEL, cascade={"enabled": True, "refine_hypotheses": 6})
     res = train(config(tiles, tmp_path / "run", model=model,
-                       sampler={"ref_crop_px": 32, "src_crop_px": 48, "refine_p": 0.5,
+                       sampler={"ref_crop_px": 32, "src_crop_px": 48, "refine_p": 1.0,
                                 "refine_levels": [1, 2]}))
     lines = [json.loads(x) for x in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in lines] == [1, 2, 3, 4] and all(np.isfinite(r["loss_total"]) for r in lines)
-    assert all(r["C_trk_m"] <= 1e-4 and r["C_inv"] <= 1e-5 for r in lines if "C_trk_m" in r)
+    monitored = [r for r in lines if "C_trk_m" in r]
+    assert [r["step"] for r in monitored] == [2, 4]
+    assert all(r["C_trk_m"] <= 1e-4 and r["C_inv"] <= 1e-5 for r in monitored)
     trained, _ = load_model(res["model"])
     assert trained.cfg.cascade.refine_hypotheses == 6

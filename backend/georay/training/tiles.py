@@ -233,8 +233,16 @@ class TileSampler:
         return Bracket(centre - half, centre + half)
 
     def draw_refine(self) -> bool:
-        """Whether the next sample (or batch, see :meth:`spec`) is a refinement stage."""
+        """Whether the next sample (or batch, see :meth:`batch_specs`) is a refinement stage."""
         return self.cascade is not None and self.rng.random() < self.cfg.refine_p
+
+    def batch_specs(self, size: int, num_views: int) -> list[SampleSpec]:
+        """The samples of one batch. Where the refinements have a K of their own
+        (``cascade.refine_hypotheses``) the whole batch is one stage, since its samples stack only
+        with one K; otherwise each sample draws its stage (the random stream of before that option)."""
+        own_k = self.cascade is not None and bool(self.cascade.refine_hypotheses)
+        refine = self.draw_refine() if own_k else None
+        return [self.spec(num_views, refine) for _ in range(size)]
 
     def hypotheses(self, spec: SampleSpec) -> int:
         """K of a sample: the refinements' own (``cascade.refine_hypotheses``) for a refinement sample, else K."""
@@ -244,7 +252,7 @@ class TileSampler:
 
     def spec(self, num_views: int | None = None, refine: bool | None = None) -> SampleSpec:
         """One sample's crop, cameras, bracket and stage; ``refine``: the stage drawn for its whole
-        batch (a batch's samples stack only with one K), or None to draw it here."""
+        batch (:meth:`batch_specs`), or None to draw it here."""
         cfg, rng, s = self.cfg, self.rng, self.cfg.ref_crop_px
         n = num_views or self.views_range[0]
         refine = self.draw_refine() if refine is None else refine and self.cascade is not None

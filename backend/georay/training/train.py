@@ -268,10 +268,7 @@ def _stage(cfg: TrainConfig, tiles, model_cfg, device):
     sampler = TileSampler(tiles, SamplerConfig(**cfg.sampler), k, stride, seed=cfg.seed, cascade=model_cfg.cascade)
 
     def next_batch():
-        n_views = sampler.draw_views()
-        # refinements with their own K: one stage for the whole batch (its samples stack only with one K)
-        refine = sampler.draw_refine() if model_cfg.cascade.refine_hypotheses else None
-        specs = [sampler.spec(n_views, refine) for _ in range(cfg.batch_size)]
+        specs = sampler.batch_specs(cfg.batch_size, sampler.draw_views())
         samples = [build_sample(s, sampler.hypotheses(s), stride) for s in specs]
         return {key: v.to(device) for key, v in collate(samples).items()}, specs
 
