@@ -46,7 +46,11 @@ change. History:
   inverse (``georay.camera.lattice``: checked against Newton in every window, then every ray seen again
   by the camera, Newton for any ray not within 1e-6 px) instead of Newton per ray, for speed: new sums,
   from float rounding only (on this scene the DSM moves by at most 3.1e-5 m, one float32 step at its
-  heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m).
+  heights, in 1 574 of 84 840 cells; σ by at most 1.9e-5 m);
+- the embedded default became stage F (configs/transfer_stage_f.json: stage D's weights trained on for
+  refinements of K' = 16 hypotheses, ``cascade.refine_hypotheses`` 16, with the coarse stage at level 2 or
+  coarser; chosen on validation seeds 8000–8009) and σ recalibrated on the same 50 tiles (σ' = √(σ² +
+  (0.30 px·m)²)): new weights and a new search, new sums; the grid is the same.
 """
 
 import hashlib
@@ -59,8 +63,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "1252affe54afc8a59b1dee49392a513ca124bb9ede143790c8841bf5866c6c4d",
-    "sigma": "6764cb818840165794aa637095f53f5a7280388593f79c2ce55955093bd290a4",
+    "dsm": "d02d185c533ce271e99b6ecfeaa9aad071f1f1577b8b990221a96691a5fdf66e",
+    "sigma": "349e1890e60afdb2358613badf348dd7a6077ccee90b586eef9e34ed2c874377",
 }
 SHAPE = (280, 303)
 

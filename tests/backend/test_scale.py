@@ -199,3 +199,45 @@ def test_memory_a_window_thread_freed_goes_back_to_the_system():
     assert run.returncode == 0, run.stderr[-2000:]
     freed, released = (float(v) for v in run.stdout.split()[-2:])
     assert freed - released > 200, (freed, released)  # of the ~300 MB freed
+
+
+_ARENAS = """
+import ctypes
+import sys
+import threading
+import numpy as np
+from georay.reconstruct.worker import share_one_arena
+
+if sys.argv[1] == "one":
+    share_one_arena()
+held, both = [], threading.Barrier(2)
+def window_like():
+    both.wait()  # both threads alive at once: neither can take over the other's arena when it ends
+    big = np.ones(2**18)  # 2 MB mapped and freed: glibc's mmap threshold rises above 1 MB
+    del big
+    held.append([np.ones(2**17) for _ in range(20)])  # 20 × 1 MB from this thread's arena
+    both.wait()
+threads = [threading.Thread(target=window_like) for _ in range(2)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+ctypes.CDLL(None).malloc_stats()  # one "Arena N:" block per arena, on stderr
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_windows_side_by_side_share_one_malloc_arena():
+    """share_one_arena (set before windows run on threads): threads allocate from one arena, not one each."""
+    import re
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    arenas = {}
+    for mode in ("one", "default"):
+        run = subprocess.run([sys.executable, "-c", _ARENAS, mode], capture_output=True, text=True, timeout=120,
+                             env=env)
+        assert run.returncode == 0, run.stderr[-2000:]
+        arenas[mode] = len(re.findall(r"^Arena \d+:", run.stderr, re.M))
+    assert arenas == {"one": 1, "default": 3}, arenas

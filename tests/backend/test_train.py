@@ -39,10 +39,9 @@ def test_config_uses_the_seed_loss_weights_and_refuses_unknown_keys(tiles, tmp_p
 
 
 #: settings of the shipped model that differ from its last training stage's configuration: inference-only
-#: search settings set after training. The coarse stage on images reduced at least twice (the training
-#: sampler draws its coarse levels with level 1 allowed, as stage D was trained); BENCHMARKS.md, "The
-#: coarse stage on reduced images ships"
-AFTER_TRAINING = {"cascade": {"min_coarse_level": 2}}
+#: search settings set after training, each chosen on validation. None since stage F: it was trained with the
+#: search it ships with (refinements of K' = 16, the coarse stage at level 2 or coarser)
+AFTER_TRAINING: dict = {}
 
 
 @pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
@@ -65,7 +64,7 @@ def test_shipped_configs_build_their_models(name, tmp_path):
 
         shipped, built = read_checkpoint(default_model_path())[0], ModelConfig.from_dict(cfg.model)
         assert shipped.weights_layout() == built.weights_layout()  # each stage goes on from the one before
-        if name == "transfer_stage_d.json":  # the last stage: the shipped model is what it builds, with the
+        if name == "transfer_stage_f.json":  # the last stage: the shipped model is what it builds, with the
             # search settings changed after its training, each chosen on validation and named here
             expected = built.to_dict()
             for part, values in AFTER_TRAINING.items():

@@ -164,20 +164,19 @@ def test_sampler_turns_image_and_truth_together(tiles):
 
 
 def test_stage_m_config_and_its_kept_weights():
-    """configs/transfer_stage_m.json builds its model, and the weights it left (kept, not shipped) are the
-    shipped model's everywhere but the monocular branch, as a frozen stage must leave them."""
+    """configs/transfer_stage_m.json builds its model, and the weights it left (kept, not shipped) are those
+    it started from (stage D's) everywhere but the monocular branch, as a frozen stage must leave them."""
     from pathlib import Path
-
-    from georay.embedded import default_model_path
 
     root = Path(__file__).resolve().parents[2]
     cfg = TrainConfig.from_file(root / "configs" / "transfer_stage_m.json")
     assert cfg.stage == "mono" and cfg.init_fresh == ["mono"] and cfg.mono_crop_px % 2 == 0
     built = ModelConfig.from_dict(cfg.model)
     m, _ = load_model(root / "checkpoints" / "transfer_stage_m" / "step_0005000.safetensors")
-    shipped, _ = load_model(default_model_path())
+    assert cfg.init == "checkpoints/transfer_stage_d/step_0001000.safetensors"
+    start, _ = load_model(root / cfg.init)
     assert m.cfg.to_dict() == built.to_dict() and m.cfg.mono.levels == 5
-    sm, ss = m.state_dict(), shipped.state_dict()
+    sm, ss = m.state_dict(), start.state_dict()
     assert {n for n in sm if not n.startswith("mono.")} == {n for n in ss if not n.startswith("mono.")}
     for name, t in sm.items():
         if not name.startswith("mono."):

@@ -13,7 +13,7 @@ import os
 from collections import deque
 
 from georay.errors import BadInput
-from georay.reconstruct.worker import WindowTask, run_window
+from georay.reconstruct.worker import WindowTask, run_window, share_one_arena
 from georay.reconstruct.writer import BlockWriter
 
 RETRIES = 3
@@ -123,6 +123,7 @@ def _run_on_threads(tasks: list[WindowTask], take, threads: int) -> None:
     """
     from concurrent.futures import ThreadPoolExecutor
 
+    share_one_arena()
     with ThreadPoolExecutor(threads, thread_name_prefix="georay-window") as pool:
         queue, in_flight, done = deque(tasks), deque(), 0
         while queue or in_flight:

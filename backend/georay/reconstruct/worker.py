@@ -92,6 +92,26 @@ def _malloc_trim():
         return None
 
 
+M_ARENA_MAX = -8  # glibc's mallopt parameter number (malloc.h)
+
+
+def share_one_arena() -> None:
+    """Have this process's threads allocate from one glibc arena (``mallopt(M_ARENA_MAX, 1)``; nothing
+    where the C library has no ``mallopt``).
+
+    Windows run side by side on threads, each allocating and freeing hundreds of MB. In an arena per
+    thread, what one thread freed is no use to the other, and the resident set of a 2000² px scene
+    peaked at 1.26–1.36× that of a 1000² px one (988–1 073 against 785–792 MB); with one arena at
+    1.09–1.15× (766–851 against 703–743 MB), 0–7 % slower (BENCHMARKS.md, "Stage F ships").
+    """
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).mallopt(M_ARENA_MAX, 1)
+    except (OSError, AttributeError, TypeError):
+        pass
+
+
 def release_freed_memory() -> None:
     """Return the heap's free pages to the system (glibc ``malloc_trim(0)``; nothing elsewhere).
 
