@@ -92,6 +92,7 @@ def test_gauge_tracking_is_exact_for_any_weights(experiments):
     assert [r["delta_m"] for r in tile["tracking"]["per_delta"]] == [-10.0, 10.0]
     net = tile["network_identities"]
     assert net["c_trk_m"] < 1e-6 and net["c_inv"] < 1e-6 and net["h_mono_max_change_m"] < 1e-6
+    assert 0 < net["float32_spacing_m"] < 1e-4  # the gap between float32 numbers at its relative heights
     for key in ("tracking_slope", "tracking_c_trk_dsm", "tracking_c_trk_network", "c_inv", "mono_relief_unchanged"):
         assert result["checks"][key]["holds"] is True, key
 
@@ -148,3 +149,17 @@ def test_seeds_below_the_held_out_line_are_refused(tmp_path, capsys, seeds):
     last = _last_event(capsys)
     assert last["event"] == "error" and last["kind"] == "BadInput" and "held-out seeds only" in last["message"]
     assert not out.exists()
+
+
+def test_the_network_tracking_check_allows_one_float32_step_of_its_relief():
+    """One rounding step of the float32 relief (what a float32 sampling coordinate one step apart gives) is
+    equivariance to float precision; ten steps are not."""
+    from georay.evaluation.experiments import checks
+
+    step = float(np.spacing(np.float32(40.0)))  # 2**-18 m: relative heights of 32-64 m
+    for c_trk, holds in ((step, True), (10 * step, False)):
+        tracking = {"slope": 1.0, "c_trk_dsm_max_m": 0.0, "float32_spacing_max_m": 6e-5, "network_c_trk_max_m": c_trk,
+                    "network_float32_spacing_max_m": step, "c_inv_max": 0.0, "h_mono_max_change_m": 0.0}
+        pooled = {"tracking": tracking, "proposition_1": {"ratio_tilt_to_constant": None}, "gain_law": {},
+                  "calibration": {}, "counterfactuals": {}}
+        assert checks(pooled)["tracking_c_trk_network"]["holds"] is holds

@@ -6,7 +6,7 @@
    (slope, intercept, pooled over cells and δ), ``C_trk = mean |H(δ) − H(0) − δ|`` (m). The DSM
    files are float32, so on them C_trk is bounded below by float32 rounding of heights of
    hundreds of metres (``float32_spacing_m``, the gap between float32 numbers at the tile's
-   largest height); the network's own float64 output is measured too, by ``model.forward`` on one
+   largest height); the network's own output (the float64 bracket centre plus its float32 relief) is measured too, by ``model.forward`` on one
    window's batch with the same cameras and bracket moved by δ (as ``georay.training.train.monitor_identities``
    does in training): ``C_trk`` there, and ``C_inv``, the largest change of the shift-invariant
    quantities (the geometry tokens, the pooled ray summary z_inv and the monocular relief h_mono).
@@ -132,8 +132,11 @@ def network_identities(runs: TileRuns, deltas: list[float], device: str = "cpu")
 
     Returns:
         ``window``, ``per_delta`` rows (δ, C_trk (m), max |ΔH − δ|, the largest change of each
-        invariant output), ``c_trk_m`` (mean over δ), ``c_trk_max_m``, ``c_inv`` (max over δ and
-        :data:`INVARIANT_KEYS`) and ``h_mono_max_change_m``.
+        invariant output), ``c_trk_m`` (mean over δ), ``c_trk_max_m``, ``float32_spacing_m`` (the gap
+        between float32 numbers at the largest relative height: the output height is the float64 bracket
+        centre plus a float32 relief, so one rounding step of the network's float32 inputs, e.g. of a
+        sampling coordinate the shifted cameras give, can move it by that much), ``c_inv`` (max over δ
+        and :data:`INVARIANT_KEYS`) and ``h_mono_max_change_m``.
     """
     import torch
 
@@ -156,8 +159,10 @@ def network_identities(runs: TileRuns, deltas: list[float], device: str = "cpu")
             res = (out["height_m"] - base["height_m"] - delta).abs()
             rows.append({"delta_m": delta, "c_trk_m": float(res.mean()), "max_abs_residual_m": float(res.max()),
                          **{f"max_change_{k}": float((out[k] - base[k]).abs().max()) for k in INVARIANT_KEYS}})
+    rel = float(base["height_rel_m"].abs().max())  # the float32 relief the float64 height adds to its centre
     return {"window": list(window), "per_delta": rows, "c_trk_m": float(np.mean([r["c_trk_m"] for r in rows])),
             "c_trk_max_m": max(r["max_abs_residual_m"] for r in rows),
+            "float32_spacing_m": float(np.spacing(np.float32(rel))),
             "c_inv": max(r[f"max_change_{k}"] for r in rows for k in INVARIANT_KEYS),
             "h_mono_max_change_m": max(r["max_change_h_mono_m"] for r in rows)}
 
