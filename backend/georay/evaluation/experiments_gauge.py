@@ -6,9 +6,9 @@
    (slope, intercept, pooled over cells and δ), ``C_trk = mean |H(δ) − H(0) − δ|`` (m). The DSM
    files are float32, so on them C_trk is bounded below by float32 rounding of heights of
    hundreds of metres (``float32_spacing_m``, the gap between float32 numbers at the tile's
-   largest height); the network's own output (the float64 bracket centre plus its float32 relief) is measured too, by ``model.forward`` on one
-   window's batch with the same cameras and bracket moved by δ (as ``georay.training.train.monitor_identities``
-   does in training): ``C_trk`` there, and ``C_inv``, the largest change of the shift-invariant
+   largest height); the network's own output (the float64 bracket centre plus its float32 relief) is
+   measured too, by ``model.forward`` on one window's batch with the same cameras and bracket moved
+   by δ (as ``georay.training.train.monitor_identities`` does in training): ``C_trk`` there, and ``C_inv``, the largest change of the shift-invariant
    quantities (the geometry tokens, the pooled ray summary z_inv and the monocular relief h_mono).
 2. **Proposition 1.** (a) The constant mode: each view gets the constant image shift that a height
    change δ makes at the tile centre, a_i = P_i(X₀ − δ·ẑ) − P_i(X₀) px: to first order a pure

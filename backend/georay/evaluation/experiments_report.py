@@ -54,7 +54,8 @@ def summary_lines(result: dict) -> list[str]:
         f"1. Gauge tracking {'holds' if track_ok else 'does NOT hold'}: moving every camera's height origin by δ "
         f"moved the DSM by δ (slope {_g(tr['slope'], 9)}, intercept {_g(tr['intercept'])} m, C_trk {_g(tr['c_trk_m'])} m on the "
         f"float32 files, whose spacing is {_g(tr['float32_spacing_max_m'])} m; {_g(tr['network_c_trk_max_m'])} m "
-        f"in the network's output, whose float32 relief has spacing {_g(tr.get('network_float32_spacing_max_m'))} m); the shift-invariant quantities changed by at most "
+        f"in the network's output, whose float32 relief has spacing {_g(tr['network_float32_spacing_max_m'])} m); "
+        f"the shift-invariant quantities changed by at most "
         f"{_g(tr['c_inv_max'])} and the monocular relief by {_g(tr['h_mono_max_change_m'])} m.")
     lines.append(
         f"2. Proposition 1 {_holds(c['proposition_1_ratio'])} through the reconstruction: a constant image shift "

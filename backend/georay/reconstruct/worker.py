@@ -82,12 +82,13 @@ _windows_run = itertools.count()  # windows this process has run (next() is atom
 
 
 @functools.cache
-def _malloc_trim():
-    """glibc's ``malloc_trim``, or None where the C library has none (macOS, Windows, musl)."""
+def _glibc(name: str):
+    """The C library's function ``name`` (``malloc_trim``, ``mallopt``), or None where it has none
+    (macOS, Windows, musl)."""
     import ctypes
 
     try:
-        return ctypes.CDLL(None).malloc_trim
+        return getattr(ctypes.CDLL(None), name)
     except (OSError, AttributeError, TypeError):
         return None
 
@@ -104,12 +105,9 @@ def share_one_arena() -> None:
     peaked at 1.26–1.36× that of a 1000² px one (988–1 073 against 785–792 MB); with one arena at
     1.09–1.15× (766–851 against 703–743 MB), 0–7 % slower (BENCHMARKS.md, "Stage F ships").
     """
-    import ctypes
-
-    try:
-        ctypes.CDLL(None).mallopt(M_ARENA_MAX, 1)
-    except (OSError, AttributeError, TypeError):
-        pass
+    mallopt = _glibc("mallopt")
+    if mallopt is not None:
+        mallopt(M_ARENA_MAX, 1)
 
 
 def release_freed_memory() -> None:
@@ -121,7 +119,7 @@ def release_freed_memory() -> None:
     1 432 MB at the end); trimmed after every window it peaked at 1 216 MB, every 16th at 1 253 MB
     (BENCHMARKS.md).
     """
-    trim = _malloc_trim()
+    trim = _glibc("malloc_trim")
     if trim is not None:
         trim(0)
 
