@@ -12,6 +12,7 @@ import json
 
 import numpy as np
 
+from georay.reconstruct import spatial_prior
 from georay.reconstruct.job import model_file
 from georay.reconstruct.next_view import (
     network_streams,
@@ -44,6 +45,8 @@ class NetworkEstimator:
         cal = self.info.get("sigma_calibration") if calibrate and fusion is None and datum is None else None
         self.sigma_scale, self.sigma_floor_m = (cal["scale"], cal["datum_m"]) if cal else (1.0, 0.0)
         self.sigma_pointing_px = cal.get("pointing_px", 0.0) if cal else 0.0
+        # two views: uncertain heights fused with their confident neighbours' (the model's own fusion and datum)
+        self.spatial_prior = fusion is None and datum is None
 
     def floor_m(self, ref_rpc, src_rpcs, ref_window, bracket) -> float:
         """The window's σ floor √(b² + (c·m)²): the datum floor and its views' pointing term (m)."""
@@ -68,6 +71,8 @@ class NetworkEstimator:
         floor = self.floor_m(ref_rpc, src_rpcs, ref_window, bracket)
         sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), floor)
         height = np.where(keep, out["height_m"], np.nan)
+        if self.spatial_prior and spatial_prior.applies(len(src_imgs)):
+            height = spatial_prior.fill_from_neighbours(height, np.where(keep, out["sigma_m"], np.nan), self.stride)
         if not next_view:
             return height, sigma
         if self.fusion not in (None, "learned"):
