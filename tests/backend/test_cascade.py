@@ -339,6 +339,26 @@ def test_training_samples_of_every_stage_stack_into_one_batch(tmp_path):
         TileSampler([tile], dataclasses.replace(SamplerConfig(), views=(2, 5)), K, 2)
 
 
+def test_a_refinement_samples_step_lies_in_its_configured_range_of_pixels(tmp_path):
+    """``refine_step_px`` (× fine_spacing_px): each refinement sample's step, in pixels of its level's track."""
+    from georay.model.cascade import max_disparity_rate
+    from georay.training.tiles import SamplerConfig, TileSampler, load_tile
+
+    from .model_scenes import make_tile
+
+    tile = load_tile(make_tile(tmp_path / "t", seed=4, size=160))
+    cascade = CascadeConfig(enabled=True)
+    for lo, hi in ((0.5, 1.0), (0.15, 0.3)):
+        sampler = TileSampler([tile], SamplerConfig(ref_crop_px=32, src_crop_px=48, refine_p=1.0, refine_levels=(1,),
+                                                    refine_step_px=(lo, hi)), K, 2, seed=5, cascade=cascade)
+        steps_px = []
+        for _ in range(8):
+            s = sampler.spec(3)
+            rho = max_disparity_rate(s.ref_rpc, s.src_rpcs, s.ref_window, s.bracket.centre_m)
+            steps_px.append(s.ray_step_m * rho / cascade.fine_spacing_px)
+        assert lo - 1e-9 <= min(steps_px) and max(steps_px) <= hi + 1e-9 and max(steps_px) - min(steps_px) > 0
+
+
 def test_refinements_with_their_own_k_train_in_batches_of_one_stage(tmp_path):
     """cascade.refine_hypotheses = K': a refinement sample gets K' hypotheses at the refinements'
     spacing, a coarse one K, and a batch is all of one stage, so that its samples stack."""

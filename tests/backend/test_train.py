@@ -47,7 +47,7 @@ AFTER_TRAINING: dict = {}
 @pytest.mark.parametrize("name", ["default_cpu.json", "tiny_test.json", "embedded_default.json",
                                   "embedded_default_stage2.json", "transfer_stage_a.json", "transfer_stage_b.json",
                                   "transfer_stage_c.json", "transfer_stage_d.json", "transfer_stage_e.json",
-                                  "transfer_stage_f.json", "transfer_stage_g.json"])
+                                  "transfer_stage_f.json", "transfer_stage_g.json", "transfer_stage_h.json"])
 def test_shipped_configs_build_their_models(name, tmp_path):
     from pathlib import Path
 

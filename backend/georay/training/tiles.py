@@ -19,8 +19,8 @@ Cascade (:mod:`georay.model.cascade`), with a cascade configuration: a sample is
 coarse-to-fine search. A coarse sample runs at the pyramid level f that inference would pick for
 its bracket (a crop of ``ref_crop_px``·f full-resolution pixels, reduced f times); with
 probability ``refine_p`` it is a refinement sample instead, at level 1, 2 or 4, whose rays get
-K hypotheses ``fine_spacing_px`` apart (× U(0.5, 1), as when half the previous step is
-smaller) around the RPC-frame truth plus a smooth error of U(``refine_error_px``) px, the error
+K hypotheses ``fine_spacing_px`` × U(``refine_step_px``) apart (default U(0.5, 1), as when half the
+previous step is smaller) around the RPC-frame truth plus a smooth error of U(``refine_error_px``) px, the error
 a coarser stage leaves. ``views`` (a range [a, b]) draws the number of views per batch.
 """
 
@@ -160,6 +160,7 @@ class SamplerConfig:
     refine_p: float = 0.0
     refine_levels: tuple[int, ...] = (1, 1, 1, 2, 2, 4)
     refine_error_px: tuple[float, float] = (0.3, 4.0)
+    refine_step_px: tuple[float, float] = (0.5, 1.0)  # × fine_spacing_px: a refinement's step, pixels
 
 
 def crop(image: np.ndarray, w: Window) -> np.ndarray:
@@ -311,7 +312,7 @@ class TileSampler:
         noise = gaussian_filter(rng.standard_normal(rel.shape), rng.uniform(0.5, 4.0))
         noise /= max(float(noise.std()), 1e-9)
         centre = rel + rng.uniform(*cfg.refine_error_px) * px_m * noise
-        step = self.cascade.fine_spacing_px * px_m * rng.uniform(0.5, 1.0)
+        step = self.cascade.fine_spacing_px * px_m * rng.uniform(*cfg.refine_step_px)
         return centre, float(step)
 
     @staticmethod
