@@ -50,7 +50,10 @@ change. History:
 - the embedded default became stage F (configs/transfer_stage_f.json: stage D's weights trained on for
   refinements of K' = 16 hypotheses, ``cascade.refine_hypotheses`` 16, with the coarse stage at level 2 or
   coarser; chosen on validation seeds 8000–8009) and σ recalibrated on the same 50 tiles (σ' = √(σ² +
-  (0.30 px·m)²)): new weights and a new search, new sums; the grid is the same.
+  (0.30 px·m)²)): new weights and a new search, new sums; the grid is the same;
+- the network's heights refined photometrically (``georay.reconstruct.photometric``: NCC along each full-
+  resolution pixel's ray, 7 hypotheses 0.25 px apart, taken where the peak is clear and within 0.75 px):
+  new heights, and σ's sum moves with them (each cell keeps the σ of the ray it takes); the grid is the same.
 """
 
 import hashlib
@@ -63,8 +66,8 @@ from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
 SHA256 = {
-    "dsm": "d02d185c533ce271e99b6ecfeaa9aad071f1f1577b8b990221a96691a5fdf66e",
-    "sigma": "349e1890e60afdb2358613badf348dd7a6077ccee90b586eef9e34ed2c874377",
+    "dsm": "80cc596814c80ca27e86552fe5fa367c31e3c5ab7f1a79f45d0ae855ae95fda7",
+    "sigma": "5755cf1498d19d4c66981c63cd1222f9e52c433c673fb0d844b102b47d3d374f",
 }
 SHAPE = (280, 303)
 

@@ -67,6 +67,7 @@ def test_the_network_estimator_uses_it_with_two_views_only(monkeypatch):
     out = {"height_m": height, "sigma_m": sigma.astype(np.float32), "valid": np.ones(height.shape, bool)}
     monkeypatch.setattr(est.model, "infer", lambda *args, **kw: dict(out))
     monkeypatch.setattr(est, "floor_m", lambda *args: 0.0)  # no RPCs here for the pointing term
+    monkeypatch.setattr(est, "refine", lambda height, *args: height)  # nor images for the photometric refinement
     two = est(None, [None], None, [None], None, [None], (0.0, 1.0))[0]
     three = est(None, [None, None], None, [None, None], None, [None, None], (0.0, 1.0))[0]
     assert np.array_equal(three, height)

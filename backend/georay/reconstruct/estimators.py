@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from georay.reconstruct import spatial_prior
+from georay.reconstruct import photometric, spatial_prior
 from georay.reconstruct.job import model_file
 from georay.reconstruct.next_view import (
     network_streams,
@@ -45,8 +45,9 @@ class NetworkEstimator:
         cal = self.info.get("sigma_calibration") if calibrate and fusion is None and datum is None else None
         self.sigma_scale, self.sigma_floor_m = (cal["scale"], cal["datum_m"]) if cal else (1.0, 0.0)
         self.sigma_pointing_px = cal.get("pointing_px", 0.0) if cal else 0.0
-        # two views: uncertain heights fused with their confident neighbours' (the model's own fusion and datum)
-        self.spatial_prior = fusion is None and datum is None
+        # the model's own fusion and datum: heights refined photometrically, and with two views the uncertain
+        # ones fused with their confident neighbours' (ablations get the network's heights as they are)
+        self.own_modes = fusion is None and datum is None
 
     def floor_m(self, ref_rpc, src_rpcs, ref_window, bracket) -> float:
         """The window's σ floor √(b² + (c·m)²): the datum floor and its views' pointing term (m)."""
@@ -58,6 +59,16 @@ class NetworkEstimator:
         lo, hi = (bracket.lo_m, bracket.hi_m) if isinstance(bracket, Bracket) else bracket
         m = height_per_disparity_px(ref_rpc, src_rpcs, Window.of(ref_window), 0.5 * (lo + hi))
         return float(np.hypot(self.sigma_floor_m, self.sigma_pointing_px * m))
+
+    def refine(self, height, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket) -> np.ndarray:
+        """The network's heights refined by NCC along their rays (:mod:`georay.reconstruct.photometric`)."""
+        from georay.model.cascade import max_disparity_rate
+        from georay.model.rays import Bracket, Window
+
+        lo, hi = (bracket.lo_m, bracket.hi_m) if isinstance(bracket, Bracket) else bracket
+        rho = max_disparity_rate(ref_rpc, src_rpcs, Window.of(ref_window), 0.5 * (lo + hi))
+        return photometric.refine_heights(height, self.stride, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window,
+                                          src_windows, rho)
 
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view=False):
         """Heights (m, RPC frame, NaN = none) and σ (m), float64 [H // stride, W // stride].
@@ -71,7 +82,9 @@ class NetworkEstimator:
         floor = self.floor_m(ref_rpc, src_rpcs, ref_window, bracket)
         sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), floor)
         height = np.where(keep, out["height_m"], np.nan)
-        if self.spatial_prior and spatial_prior.applies(len(src_imgs)):
+        if self.own_modes:
+            height = self.refine(height, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket)
+        if self.own_modes and spatial_prior.applies(len(src_imgs)):
             height = spatial_prior.fill_from_neighbours(height, np.where(keep, out["sigma_m"], np.nan), self.stride)
         if not next_view:
             return height, sigma
