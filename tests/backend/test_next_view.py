@@ -126,6 +126,7 @@ def test_the_network_estimator_gives_the_calibrated_gain(tiny_model, tmp_path, m
            "sigma_mv_m": np.array([[2.0, 2.0]], np.float32), "sigma_mono_m": np.array([[2.0, 2.0]], np.float32),
            "visible_fraction": np.array([[1.0, 0.0]], np.float32)}
     monkeypatch.setattr(est.model, "infer", lambda *args, **kw: dict(out))
+    monkeypatch.setattr(est, "refine", lambda height, *args: height)  # no images here for the photometric refinement
     crops = (None, [None, None], None, [None, None], None, [None, None], (0.0, 1.0))
     height, sig = est(*crops)
     height3, sig3, gain = est(*crops, next_view=True)
