@@ -96,13 +96,10 @@ def reference_only_strip(dsm: Path, tile: Path) -> tuple[np.ndarray, np.ndarray]
     from georay.camera.rpc_readers import load_rpc
     from georay.evaluation.reference import read_raster, warp_raster
 
-    dem = read_raster(dsm, "DSM")
+    dem = read_raster(dsm, "DSM")  # the heights and the grid, read once
     truth, _ = warp_raster(tile / "truth_eval.tif", dem.grid)
-    with rasterio.open(dsm) as ds:
-        h = ds.read(1, masked=True).filled(np.nan).astype(np.float64)
-        rows, cols = np.mgrid[0:ds.height, 0:ds.width]
-        x, y = ds.transform * (cols + 0.5, rows + 0.5)
-        lon, lat = Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True).transform(x, y)
+    x, y = dem.grid.centres()
+    lon, lat = Transformer.from_crs(dem.grid.crs, "EPSG:4326", always_xy=True).transform(x, y)
     z = np.where(np.isfinite(truth), truth, np.nanmedian(truth))
     seen = []
     for view in ("view_0.tif", "view_1.tif"):
@@ -110,7 +107,7 @@ def reference_only_strip(dsm: Path, tile: Path) -> tuple[np.ndarray, np.ndarray]
             width, height = ds.width, ds.height
         col, row = load_rpc(tile / view).project(lon, lat, z)
         seen.append((col >= 0) & (col < width) & (row >= 0) & (row < height))
-    err = np.abs(h - truth)
+    err = np.abs(dem.data - truth)
     return err, np.isfinite(err) & seen[0] & ~seen[1]
 
 

@@ -22,6 +22,14 @@ from georay.reconstruct.next_view import (
 )
 
 
+def _centre_m(bracket) -> float:
+    """The middle (m) of a window's bracket, a :class:`georay.model.rays.Bracket` or a (lo, hi) pair."""
+    from georay.model.rays import Bracket
+
+    lo, hi = (bracket.lo_m, bracket.hi_m) if isinstance(bracket, Bracket) else bracket
+    return 0.5 * (lo + hi)
+
+
 class NetworkEstimator:
     """The GeoRay network on one window (its ``infer``), on the chosen device.
 
@@ -54,19 +62,17 @@ class NetworkEstimator:
         if not self.sigma_pointing_px:
             return self.sigma_floor_m
         from georay.model.cascade import height_per_disparity_px
-        from georay.model.rays import Bracket, Window
+        from georay.model.rays import Window
 
-        lo, hi = (bracket.lo_m, bracket.hi_m) if isinstance(bracket, Bracket) else bracket
-        m = height_per_disparity_px(ref_rpc, src_rpcs, Window.of(ref_window), 0.5 * (lo + hi))
+        m = height_per_disparity_px(ref_rpc, src_rpcs, Window.of(ref_window), _centre_m(bracket))
         return float(np.hypot(self.sigma_floor_m, self.sigma_pointing_px * m))
 
     def refine(self, height, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket) -> np.ndarray:
         """The network's heights refined by NCC along their rays (:mod:`georay.reconstruct.photometric`)."""
         from georay.model.cascade import max_disparity_rate
-        from georay.model.rays import Bracket, Window
+        from georay.model.rays import Window
 
-        lo, hi = (bracket.lo_m, bracket.hi_m) if isinstance(bracket, Bracket) else bracket
-        rho = max_disparity_rate(ref_rpc, src_rpcs, Window.of(ref_window), 0.5 * (lo + hi))
+        rho = max_disparity_rate(ref_rpc, src_rpcs, Window.of(ref_window), _centre_m(bracket))
         return photometric.refine_heights(height, self.stride, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window,
                                           src_windows, rho)
 
