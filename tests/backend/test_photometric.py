@@ -30,10 +30,11 @@ def tile(tmp_path_factory):
     return imgs, rpcs, truth, window, rho
 
 
-def _refine(tile, height, rpcs=None):
+def _refine(tile, height, rpcs=None, sigma=None):
     imgs, cams, _, window, rho = tile
     cams = cams if rpcs is None else rpcs
-    return photometric.refine_heights(height, 2, imgs[0], imgs[1:], cams[0], cams[1:], window, [window] * 2, rho)
+    return photometric.refine_heights(height, 2, imgs[0], imgs[1:], cams[0], cams[1:], window, [window] * 2, rho,
+                                      sigma)
 
 
 def _on_grid(truth):
@@ -72,3 +73,30 @@ def test_it_moves_with_a_vertical_shift_of_the_cameras(tile):
     delta = 7.5
     shifted = _refine(tile, height + delta, [r.shifted_height(delta) for r in rpcs])
     assert np.nanmax(np.abs(shifted - base - delta)) < 1e-6
+    # with an uncertain block that takes its neighbours' heights, too
+    height[16:28, 18:30] += 8.0 / rho
+    sigma = np.where(np.isfinite(height), 0.2 / rho, np.nan)
+    sigma[16:28, 18:30] = 10.0 / rho
+    base = _refine(tile, height, sigma=sigma)
+    shifted = _refine(tile, height + delta, [r.shifted_height(delta) for r in rpcs], sigma)
+    assert np.nanmax(np.abs(base - height)) > 4.0 / rho  # the block moved
+    assert np.nanmax(np.abs(shifted - base - delta)) < 1e-6
+
+
+def test_an_uncertain_block_far_off_takes_its_neighbours_heights(tile):
+    """A block eight pixels of track off, beyond the refinement's reach: with its σ saying so it is mended
+    from its neighbours' heights (then refined); without σ, or with a small σ, it stays off."""
+    _, _, truth, _, rho = tile
+    target = _on_grid(truth)
+    height, sigma = target.copy(), np.full(target.shape, 0.2 / rho)
+    block = (slice(16, 28), slice(18, 30))
+    height[block] += 8.0 / rho
+    plain = _refine(tile, height)
+    assert np.nanmedian(np.abs(plain[block] - target[block])) * rho > 6.0
+    assert np.array_equal(_refine(tile, height, sigma=sigma), plain)  # every σ small: nothing may move
+    sigma[block] = 10.0 / rho
+    mended = _refine(tile, height, sigma=sigma)
+    assert np.nanmedian(np.abs(mended[block] - target[block])) * rho < 0.5
+    away = np.ones(target.shape, bool)
+    away[12:32, 14:34] = False  # beyond the NCC patch of every pixel that moved
+    assert np.nanmax(np.abs(mended - plain)[away]) < 1e-6  # the confident ground as before (the warps to 1e-6 m)

@@ -1,9 +1,13 @@
-"""The exact output of ``reconstruct`` with the embedded network on one synthetic scene.
+"""The output of ``reconstruct`` with the embedded network on one synthetic scene, held to a reference.
 
-Guards behaviour through refactoring: the sha256 of the DSM and σ float32 arrays must stay
-what the pipeline gives. Any change that is meant to change the output (the model, the window
-plan, the gridding, a default) must update these checksums knowingly, saying why, in the same
-change. History:
+Guards behaviour through refactoring: the DSM's and σ's grid, their valid cells and their means over
+16 × 16-cell blocks must stay what the pipeline gave when the reference was written
+(``tests/backend/data/identity_reference.npz``, by ``scripts/identity_reference.py``). Any change
+that is meant to change the output (the model, the window plan, the gridding, a default) must write
+the reference again knowingly, saying why, in the same change. History (until 2026-12-18 the test
+held the sha256 of the float32 arrays; that is exact on one kind of CPU only: torch's convolutions
+sum in another order on another instruction set, and on an AVX-512/AMX machine the committed sums
+of the code that made them did not hold):
 
 - the pipeline before it was split into one module per job (``reconstruct/``): the first sums;
 - the coarse sweep keeps only heights every source view sees (a peak one view alone sees, near
@@ -54,10 +58,14 @@ change. History:
 - the network's heights refined photometrically (``georay.reconstruct.photometric``: NCC along each full-
   resolution pixel's ray, 7 hypotheses 0.25 px apart, taken where the peak is clear and within 0.75 px):
   new heights, and σ's sum moves with them (each cell keeps the σ of the ray it takes); the grid is the same.
+- the uncertain heights (σ over 3 px of track) try their neighbours' heights by NCC before the
+  refinement (``georay.reconstruct.propagation``, margin 0.2, floor 0.7): new heights; and the reference
+  became block means with tolerances instead of sha256 sums (see above); the grid is the same.
 """
 
-import hashlib
+from pathlib import Path
 
+import numpy as np
 import pytest
 import rasterio
 
@@ -65,11 +73,14 @@ from georay.progress import Reporter
 from georay.reconstruct import ReconstructJob, reconstruct
 from georay.synth import make_scene
 
-SHA256 = {
-    "dsm": "80cc596814c80ca27e86552fe5fa367c31e3c5ab7f1a79f45d0ae855ae95fda7",
-    "sigma": "5755cf1498d19d4c66981c63cd1222f9e52c433c673fb0d844b102b47d3d374f",
-}
+REFERENCE = Path(__file__).with_name("data") / "identity_reference.npz"
 SHAPE = (280, 303)
+BLOCK = 16
+#: float rounding on another CPU moves a block mean by ~1e-5 m; a changed height in one cell of a block
+#: by its change / 256: 2 cm is a real change in a block, not rounding
+TOLERANCE_M = 0.02
+#: valid cells may differ by this share (a gate that one rounding step tips, at a window's edge)
+VALID_SHARE = 1e-3
 
 
 @pytest.fixture()
@@ -82,7 +93,20 @@ def one_torch_thread():
     torch.set_num_threads(before)
 
 
-def test_embedded_network_output_is_bit_identical(tmp_path, one_torch_thread):
+def block_means(band: np.ndarray, block: int = BLOCK) -> np.ndarray:
+    """Means of the finite cells of each block × block block (NaN where none); the edge blocks are partial."""
+    h, w = band.shape
+    ph, pw = -h % block, -w % block
+    a = np.pad(band.astype(np.float64), ((0, ph), (0, pw)), constant_values=np.nan)
+    a = a.reshape((h + ph) // block, block, (w + pw) // block, block)
+    ok = np.isfinite(a)
+    n = ok.sum(axis=(1, 3))
+    total = np.where(ok, a, 0.0).sum(axis=(1, 3))
+    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
+
+
+def reconstruct_scene(tmp_path) -> dict:
+    """DSM and σ of the identity scene, one torch thread: {"dsm": [H, W], "sigma": [H, W]} float32."""
     scene = tmp_path / "scene"
     # the tile as SatGauge-synth drew it before its datum conventions became zero-mean (L1's
     # fixed +1.2 m): the same RPCs, so the same output
@@ -91,8 +115,31 @@ def test_embedded_network_output_is_bit_identical(tmp_path, one_torch_thread):
     out = {"dsm": tmp_path / "dsm.tif", "sigma": tmp_path / "sigma.tif"}
     reconstruct(ReconstructJob(images=views, out_dsm=str(out["dsm"]), out_sigma=str(out["sigma"]),
                                estimator="network"), Reporter("quiet"))
+    bands = {}
     for kind, path in out.items():
         with rasterio.open(path) as ds:
-            band = ds.read(1)
+            bands[kind] = ds.read(1, masked=True).filled(np.nan)
+    return bands
+
+
+def test_embedded_network_output_matches_the_reference(tmp_path, one_torch_thread):
+    bands = reconstruct_scene(tmp_path)
+    ref = np.load(REFERENCE)
+    for kind, band in bands.items():
         assert band.shape == SHAPE and band.dtype.name == "float32"
-        assert hashlib.sha256(band.tobytes()).hexdigest() == SHA256[kind], f"{kind} changed"
+        valid = int(np.isfinite(band).sum())
+        assert abs(valid - int(ref[f"{kind}_valid"])) <= VALID_SHARE * band.size, f"{kind}: valid cells changed"
+        got, want = block_means(band), ref[f"{kind}_blocks"]
+        assert np.array_equal(np.isfinite(got), np.isfinite(want)), f"{kind}: blocks with cells changed"
+        worst = float(np.nanmax(np.abs(got - want)))
+        assert worst <= TOLERANCE_M, f"{kind} changed: a block mean moved by {worst:.4f} m"
+
+
+def test_the_block_means_see_a_change_of_one_cell():
+    """The guard's own resolution: 6 m in one cell of a block moves its mean by more than the tolerance."""
+    band = np.full(SHAPE, 100.0, np.float32)
+    moved = band.copy()
+    moved[40, 40] += 6.0
+    assert np.nanmax(np.abs(block_means(moved) - block_means(band))) > TOLERANCE_M
+    band[0, :5] = np.nan
+    assert block_means(band)[0, 0] == 100.0 and block_means(band).shape == (18, 19)

@@ -67,14 +67,14 @@ class NetworkEstimator:
         m = height_per_disparity_px(ref_rpc, src_rpcs, Window.of(ref_window), _centre_m(bracket))
         return float(np.hypot(self.sigma_floor_m, self.sigma_pointing_px * m))
 
-    def refine(self, height, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket) -> np.ndarray:
+    def refine(self, height, sigma, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket) -> np.ndarray:
         """The network's heights refined by NCC along their rays (:mod:`georay.reconstruct.photometric`)."""
         from georay.model.cascade import max_disparity_rate
         from georay.model.rays import Window
 
         rho = max_disparity_rate(ref_rpc, src_rpcs, Window.of(ref_window), _centre_m(bracket))
         return photometric.refine_heights(height, self.stride, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window,
-                                          src_windows, rho)
+                                          src_windows, rho, sigma)
 
     def __call__(self, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket, next_view=False):
         """Heights (m, RPC frame, NaN = none) and σ (m), float64 [H // stride, W // stride].
@@ -89,7 +89,7 @@ class NetworkEstimator:
         sigma = np.hypot(self.sigma_scale * out["sigma_m"].astype(np.float64), floor)
         height = np.where(keep, out["height_m"], np.nan)
         if self.own_modes:
-            height = self.refine(height, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket)
+            height = self.refine(height, sigma, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows, bracket)
         if self.own_modes and spatial_prior.applies(len(src_imgs)):
             height = spatial_prior.fill_from_neighbours(height, np.where(keep, out["sigma_m"], np.nan), self.stride)
         if not next_view:

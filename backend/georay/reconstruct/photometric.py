@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from georay.reconstruct import propagation
+
 #: hypotheses of the search (odd: one at the network's height)
 K = 7
 #: their spacing, pixels of the most oblique view's track
@@ -31,7 +33,7 @@ PATCH = 7
 
 
 def refine_heights(height_m: np.ndarray, stride: int, ref_img, src_imgs, ref_rpc, src_rpcs, ref_window,
-                   src_windows, rho_px_per_m: float) -> np.ndarray:
+                   src_windows, rho_px_per_m: float, sigma_m: np.ndarray | None = None) -> np.ndarray:
     """The network's heights refined photometrically (module docstring).
 
     Args:
@@ -40,6 +42,8 @@ def refine_heights(height_m: np.ndarray, stride: int, ref_img, src_imgs, ref_rpc
         ref_img, src_imgs: the window's crops (full resolution).
         ref_rpc, src_rpcs: full-image cameras; ref_window, src_windows: their windows (col0, row0, w, h).
         rho_px_per_m: the largest disparity rate among the sources (px/m) at the window's height.
+        sigma_m: [H, W] σ (m) of ``height_m``; where given, the uncertain heights first try their
+            neighbours' (:mod:`georay.reconstruct.propagation`).
 
     Returns:
         [H, W] float64 heights (m), NaN where ``height_m`` is NaN.
@@ -53,13 +57,18 @@ def refine_heights(height_m: np.ndarray, stride: int, ref_img, src_imgs, ref_rpc
     if not ok.any() or rho_px_per_m <= 0:
         return h.copy()
     rows, cols = ref_img.shape
-    full = np.repeat(np.repeat(h, stride, 0), stride, 1)
-    full = np.pad(full, ((0, max(0, rows - full.shape[0])), (0, max(0, cols - full.shape[1]))), mode="edge")
-    full = full[:rows, :cols]
+    full = _full_resolution(h, stride, (rows, cols))
     seen = np.isfinite(full)
     centre = np.where(seen, full, float(np.median(h[ok])))
     ref_cam = level_view(ref_rpc, Window.of(ref_window), 1)[0]
     src_cams = [level_view(r, Window.of(w), 1)[0] for r, w in zip(src_rpcs, src_windows)]
+    if sigma_m is not None:
+        sig = _full_resolution(np.asarray(sigma_m, np.float64), stride, (rows, cols))
+        may = seen & np.isfinite(sig) & (sig * rho_px_per_m > propagation.SIGMA_TRACK_PX)
+        if may.any():
+            score = ncc_scorer(ref_img, ref_cam, src_imgs, src_cams, float(centre.min()), float(centre.max()),
+                               propagation.PATCH)
+            centre = propagation.propagate(centre, may, score)
     found, _, good = sweep_stage(np.asarray(ref_img, np.float64), ref_cam, src_imgs, src_cams, centre,
                                  STEP_PX / rho_px_per_m, K, PATCH)
     take = good & seen & (np.abs(found - centre) <= GATE_PX / rho_px_per_m)
@@ -68,3 +77,33 @@ def refine_heights(height_m: np.ndarray, stride: int, ref_img, src_imgs, ref_rpc
     refined = np.pad(refined, ((0, max(0, oh * stride - rows)), (0, max(0, ow * stride - cols))), mode="edge")
     blocks = refined[:oh * stride, :ow * stride].reshape(oh, stride, ow, stride).mean(axis=(1, 3))
     return np.where(ok, blocks, np.nan)
+
+
+def _full_resolution(a: np.ndarray, stride: int, shape: tuple[int, int]) -> np.ndarray:
+    """An output-grid array at the crop's full resolution: each value repeated over its pixels."""
+    full = np.repeat(np.repeat(a, stride, 0), stride, 1)
+    full = np.pad(full, ((0, max(0, shape[0] - full.shape[0])), (0, max(0, shape[1] - full.shape[1]))), mode="edge")
+    return full[:shape[0], :shape[1]]
+
+
+def ncc_scorer(ref_img, ref_cam, src_imgs, src_cams, h_lo: float, h_hi: float, patch: int):
+    """heights [h, w] (m, within [h_lo, h_hi]) → NCC [h, w] of each pixel's ray at its height, averaged over
+    the source views that see it (NaN where none does)."""
+    from georay.reconstruct.photo import ncc_at, reference_stats
+    from georay.reconstruct.sweep_cascade import track_at, track_table
+
+    ref = np.asarray(ref_img, np.float64)
+    pad = max(1.0, 0.01 * (h_hi - h_lo))
+    tables = [track_table(ref_cam, s, h_lo - pad, h_hi + pad, ref.shape) for s in src_cams]
+    stats = reference_stats(ref, patch)
+
+    def score(h: np.ndarray) -> np.ndarray:
+        total, count = np.zeros(ref.shape), np.zeros(ref.shape)
+        for img, table in zip(src_imgs, tables):
+            v = ncc_at(ref, img, *track_at(table, h), patch, stats)
+            ok = np.isfinite(v)
+            total += np.where(ok, v, 0.0)
+            count += ok
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+    return score
