@@ -100,3 +100,24 @@ def test_an_uncertain_block_far_off_takes_its_neighbours_heights(tile):
     away = np.ones(target.shape, bool)
     away[12:32, 14:34] = False  # beyond the NCC patch of every pixel that moved
     assert np.nanmax(np.abs(mended - plain)[away]) < 1e-6  # the confident ground as before (the warps to 1e-6 m)
+
+
+def test_scores_in_a_box_are_those_of_the_whole_crop(tile):
+    """Scoring only the box around the uncertain pixels (with the NCC window's margin) changes none of their scores."""
+    from georay.model.cascade import level_view
+
+    imgs, cams, truth, window, rho = tile
+    ref_cam = level_view(cams[0], Window.of(window), 1)[0]
+    src_cams = [level_view(c, Window.of(window), 1)[0] for c in cams[1:]]
+    rows, cols = np.mgrid[0:SIZE, 0:SIZE]
+    height = truth + 2.0 / rho * np.sin(cols / 5.0)
+    may = np.zeros(truth.shape, bool)
+    may[30:41, 52:70] = True
+    lo, hi = float(np.nanmin(height)), float(np.nanmax(height))
+    whole = photometric.ncc_scorer(imgs[0], ref_cam, imgs[1:], src_cams, lo, hi, 7)(height)
+    box = photometric.box_around(may, 3)
+    assert box == (27, 44, 49, 73)
+    part = photometric.ncc_scorer(imgs[0], ref_cam, imgs[1:], src_cams, lo, hi, 7, box)(height)
+    assert np.isfinite(whole[may]).all()
+    assert np.allclose(part[may], whole[may], atol=1e-9, rtol=0)
+    assert np.isnan(part[:27]).all() and np.isnan(part[:, 73:]).all()
