@@ -105,6 +105,7 @@ def test_an_uncertain_block_far_off_takes_its_neighbours_heights(tile):
 def test_scores_in_a_box_are_those_of_the_whole_crop(tile):
     """Scoring only the box around the uncertain pixels (with the NCC window's margin) changes none of their scores."""
     from georay.model.cascade import level_view
+    from georay.reconstruct.sweep_cascade import ncc_scorer
 
     imgs, cams, truth, window, rho = tile
     ref_cam = level_view(cams[0], Window.of(window), 1)[0]
@@ -114,10 +115,10 @@ def test_scores_in_a_box_are_those_of_the_whole_crop(tile):
     may = np.zeros(truth.shape, bool)
     may[30:41, 52:70] = True
     lo, hi = float(np.nanmin(height)), float(np.nanmax(height))
-    whole = photometric.ncc_scorer(imgs[0], ref_cam, imgs[1:], src_cams, lo, hi, 7)(height)
+    whole = ncc_scorer(imgs[0], ref_cam, imgs[1:], src_cams, lo, hi, 7)(height)
     box = photometric.box_around(may, 3)
     assert box == (27, 44, 49, 73)
-    part = photometric.ncc_scorer(imgs[0], ref_cam, imgs[1:], src_cams, lo, hi, 7, box)(height)
+    part = ncc_scorer(imgs[0], ref_cam, imgs[1:], src_cams, lo, hi, 7, box)(height)
     assert np.isfinite(whole[may]).all()
     assert np.allclose(part[may], whole[may], atol=1e-9, rtol=0)
     assert np.isnan(part[:27]).all() and np.isnan(part[:, 73:]).all()

@@ -50,25 +50,27 @@ def refine_heights(height_m: np.ndarray, stride: int, ref_img, src_imgs, ref_rpc
     """
     from georay.model.cascade import level_view
     from georay.model.rays import Window
-    from georay.reconstruct.sweep_cascade import sweep_stage
+    from georay.reconstruct.sweep_cascade import ncc_scorer, sweep_stage, upsample_nearest
 
     h = np.asarray(height_m, np.float64)
     ok = np.isfinite(h)
     if not ok.any() or rho_px_per_m <= 0:
         return h.copy()
     rows, cols = ref_img.shape
-    full = _full_resolution(h, stride, (rows, cols))
+    full = upsample_nearest(h, (rows, cols))
     seen = np.isfinite(full)
     centre = np.where(seen, full, float(np.median(h[ok])))
     ref_cam = level_view(ref_rpc, Window.of(ref_window), 1)[0]
     src_cams = [level_view(r, Window.of(w), 1)[0] for r, w in zip(src_rpcs, src_windows)]
     if sigma_m is not None:
-        sig = _full_resolution(np.asarray(sigma_m, np.float64), stride, (rows, cols))
+        sig = upsample_nearest(np.asarray(sigma_m, np.float64), (rows, cols))
         may = seen & np.isfinite(sig) & (sig * rho_px_per_m > propagation.SIGMA_TRACK_PX)
         if may.any():
             # only the uncertain pixels' scores count: those of their box (with the NCC window's margin)
-            score = ncc_scorer(ref_img, ref_cam, src_imgs, src_cams, float(centre.min()), float(centre.max()),
-                               propagation.PATCH, box_around(may, propagation.PATCH // 2))
+            lo, hi = float(centre.min()), float(centre.max())
+            pad = max(1.0, 0.01 * (hi - lo))  # the candidates are heights of this window
+            score = ncc_scorer(ref_img, ref_cam, src_imgs, src_cams, lo - pad, hi + pad, propagation.PATCH,
+                               box_around(may, propagation.PATCH // 2))
             centre = propagation.propagate(centre, may, score)
     found, _, good = sweep_stage(np.asarray(ref_img, np.float64), ref_cam, src_imgs, src_cams, centre,
                                  STEP_PX / rho_px_per_m, K, PATCH)
@@ -78,49 +80,6 @@ def refine_heights(height_m: np.ndarray, stride: int, ref_img, src_imgs, ref_rpc
     refined = np.pad(refined, ((0, max(0, oh * stride - rows)), (0, max(0, ow * stride - cols))), mode="edge")
     blocks = refined[:oh * stride, :ow * stride].reshape(oh, stride, ow, stride).mean(axis=(1, 3))
     return np.where(ok, blocks, np.nan)
-
-
-def _full_resolution(a: np.ndarray, stride: int, shape: tuple[int, int]) -> np.ndarray:
-    """An output-grid array at the crop's full resolution: each value repeated over its pixels."""
-    full = np.repeat(np.repeat(a, stride, 0), stride, 1)
-    full = np.pad(full, ((0, max(0, shape[0] - full.shape[0])), (0, max(0, shape[1] - full.shape[1]))), mode="edge")
-    return full[:shape[0], :shape[1]]
-
-
-def ncc_scorer(ref_img, ref_cam, src_imgs, src_cams, h_lo: float, h_hi: float, patch: int, box=None):
-    """heights [h, w] (m, within [h_lo, h_hi]) → NCC [h, w] of each pixel's ray at its height, averaged over
-    the source views that see it (NaN where none does).
-
-    Args:
-        box: (row0, row1, col0, col1), the part of the crop to score (NaN elsewhere); None = all of it.
-            A pixel's score there is exact when it lies ``patch // 2`` pixels inside the box or at the
-            crop's own edge (its NCC window sees only pixels of the box).
-    """
-    from georay.reconstruct.photo import ncc_at, reference_stats
-    from georay.reconstruct.sweep_cascade import track_at, track_table
-
-    full = np.asarray(ref_img, np.float64)
-    r0, r1, c0, c1 = box if box is not None else (0, full.shape[0], 0, full.shape[1])
-    ref = full[r0:r1, c0:c1]
-    pad = max(1.0, 0.01 * (h_hi - h_lo))
-    tables = []
-    for s in src_cams:
-        hs, qc, qr = track_table(ref_cam, s, h_lo - pad, h_hi + pad, full.shape)
-        tables.append((hs, qc[:, r0:r1, c0:c1], qr[:, r0:r1, c0:c1]))
-    stats = reference_stats(ref, patch)
-
-    def score(h: np.ndarray) -> np.ndarray:
-        total, count = np.zeros(ref.shape), np.zeros(ref.shape)
-        for img, table in zip(src_imgs, tables):
-            v = ncc_at(ref, img, *track_at(table, h[r0:r1, c0:c1]), patch, stats)
-            ok = np.isfinite(v)
-            total += np.where(ok, v, 0.0)
-            count += ok
-        out = np.full(full.shape, np.nan)
-        out[r0:r1, c0:c1] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-        return out
-
-    return score
 
 
 def box_around(mask: np.ndarray, margin: int) -> tuple[int, int, int, int]:

@@ -40,6 +40,39 @@ def track_at(table, h: np.ndarray):
     return l0 * qc[0] + l1 * qc[1] + l2 * qc[2], l0 * qr[0] + l1 * qr[1] + l2 * qr[2]
 
 
+def ncc_scorer(ref_img, ref: RPCModel, src_imgs, srcs: list[RPCModel], h_lo: float, h_hi: float, patch: int,
+               box=None):
+    """heights [h, w] (m, within [h_lo, h_hi]) → NCC [h, w] of each pixel's ray at its own height, averaged
+    over the source views that see it (NaN where none does).
+
+    Args:
+        box: (row0, row1, col0, col1), the part of the crop to score (NaN elsewhere); None = all of it.
+            A pixel's score there is exact when it lies ``patch // 2`` pixels inside the box or at the
+            crop's own edge (its NCC window sees only pixels of the box).
+    """
+    full = np.asarray(ref_img, np.float64)
+    r0, r1, c0, c1 = box if box is not None else (0, full.shape[0], 0, full.shape[1])
+    r = full[r0:r1, c0:c1]
+    tables = []
+    for s in srcs:
+        hs, qc, qr = track_table(ref, s, h_lo, h_hi, full.shape)
+        tables.append((hs, qc[:, r0:r1, c0:c1], qr[:, r0:r1, c0:c1]))
+    stats = reference_stats(r, patch)
+
+    def score(h: np.ndarray) -> np.ndarray:
+        total, count = np.zeros(r.shape), np.zeros(r.shape)
+        for img, table in zip(src_imgs, tables):
+            v = ncc_at(r, img, *track_at(table, h[r0:r1, c0:c1]), patch, stats)
+            ok = np.isfinite(v)
+            total += np.where(ok, v, 0.0)
+            count += ok
+        out = np.full(full.shape, np.nan)
+        out[r0:r1, c0:c1] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        return out
+
+    return score
+
+
 def sweep_stage(ref_img, ref: RPCModel, src_imgs, srcs: list[RPCModel], centre: np.ndarray, step: float,
                 k: int, patch: int):
     """One stage: K hypotheses per pixel ``step`` apart around ``centre`` [h, w] (m).
@@ -50,18 +83,8 @@ def sweep_stage(ref_img, ref: RPCModel, src_imgs, srcs: list[RPCModel], centre: 
     """
     ladder = (np.arange(k) + 0.5 - 0.5 * k) * step
     lo, hi = float(np.min(centre)) + ladder[0], float(np.max(centre)) + ladder[-1]
-    tables = [track_table(ref, s, lo - step, hi + step, ref_img.shape) for s in srcs]
-    stats = reference_stats(ref_img.astype(np.float64), patch)
-    score = np.zeros((k,) + ref_img.shape)
-    count = np.zeros((k,) + ref_img.shape)
-    for j, off in enumerate(ladder):
-        h = centre + off
-        for img, table in zip(src_imgs, tables):
-            v = ncc_at(ref_img, img, *track_at(table, h), patch, stats)
-            ok = np.isfinite(v)
-            score[j] += np.where(ok, v, 0.0)
-            count[j] += ok
-    mean = np.where(count > 0, score / np.maximum(count, 1), -1.0)
+    score_of = ncc_scorer(ref_img, ref, src_imgs, srcs, lo - step, hi + step, patch)
+    mean = np.stack([np.nan_to_num(score_of(centre + off), nan=-1.0) for off in ladder])
     best = np.argmax(mean, axis=0)
     kk = np.clip(best, 1, k - 2)
     a, b, c = (np.take_along_axis(mean, (kk + d)[None], 0)[0] for d in (-1, 0, 1))
@@ -73,7 +96,7 @@ def sweep_stage(ref_img, ref: RPCModel, src_imgs, srcs: list[RPCModel], centre: 
     return height, step / np.sqrt(np.maximum(-den, 1e-3)), good
 
 
-def _upsample(h: np.ndarray, shape) -> np.ndarray:
+def upsample_nearest(h: np.ndarray, shape) -> np.ndarray:
     """Nearest-neighbour upsampling of a level's heights onto the next level's pixels."""
     ri = np.minimum((np.arange(shape[0]) * h.shape[0]) // shape[0], h.shape[0] - 1)
     ci = np.minimum((np.arange(shape[1]) * h.shape[1]) // shape[1], h.shape[1] - 1)
@@ -106,6 +129,6 @@ def cascade_sweep(ref_img, src_imgs, ref_rpc, src_rpcs, ref_window, src_windows,
             centre = np.full(img_l.shape, 0.5 * (lo + hi))
         else:
             step = refinement_step(level, rho, step, cfg)
-            centre = _fill(_upsample(height, img_l.shape), _upsample(good, img_l.shape))
+            centre = _fill(upsample_nearest(height, img_l.shape), upsample_nearest(good, img_l.shape))
         height, sigma, good = sweep_stage(img_l, ref_l, imgs, srcs, centre, step, k, patch)
     return np.where(good, height, np.nan), sigma
