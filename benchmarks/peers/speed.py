@@ -12,8 +12,10 @@ side by side on the cores) and S2P (its defaults, no
 SRTM; installed by ``run_peers.py setup``) run one after another, never two at once, each with
 ``--cores`` cores (GeoRay: torch threads; S2P: ``max_processes``), their wall time, CPU time and
 peak RSS of the process tree measured by ``measure.run_measured``. GeoRay then runs on the same
-scene at twice the side (4× the area) for its peak memory. The target: GeoRay's wall time at
-most half S2P's on both inputs, and 4× the area at most 1.2× the peak memory.
+scene at twice the side (4× the area) for its peak memory, ``--repeat`` runs at each size, alternating,
+and the ratio of the median peaks: a run's peak is the moment two windows' temporaries meet, and on the
+1000² px scene one run's peak ranged 556–735 MB on this VM (BENCHMARKS.md). The target: GeoRay's wall
+time at most half S2P's on both inputs, and 4× the area at most 1.2× the peak memory.
 
     .venv/bin/python benchmarks/peers/speed.py --out runs/speed [--cores 2] [--repeat 2] [--only pleiades synthetic memory] [--resume]
 
@@ -83,8 +85,18 @@ def run_input(name: str, images, resolution_m: float, epsg: int, out: Path, args
     rows = {}
     for method, recs in runs.items():
         ok = sorted((r for r in recs if r.get("dsm")), key=lambda r: r["wall_s"]) or recs
-        rows[method] = {**ok[(len(ok) - 1) // 2], "walls_s": [r["wall_s"] for r in recs]}
+        rows[method] = {**ok[(len(ok) - 1) // 2], "walls_s": [r["wall_s"] for r in recs],
+                        "peaks_tree_mb": [r.get("peak_tree_rss_mb") for r in recs],
+                        "peaks_process_mb": [r.get("peak_rss_mb") for r in recs]}
     return rows
+
+
+def _median_peak(rec: dict, key: str):
+    """The median of a method's peaks over its runs (None where a run has none)."""
+    import statistics
+
+    peaks = [p for p in rec.get(key, []) if p]
+    return round(statistics.median(peaks), 1) if peaks else None
 
 
 def _ratio(a, b):
@@ -111,8 +123,11 @@ def markdown(res: dict) -> str:
                          f"| {note} |")
     m = res.get("memory")
     if m:
-        lines += ["", f"GeoRay peak RSS (tree) at {m['side_px'][1]}² px / {m['side_px'][0]}² px (4× the area): "
-                      f"{m['peak_mb'][1]} / {m['peak_mb'][0]} MB = **{m['ratio']}** (target ≤ 1.2); the largest "
+        runs = m.get("peaks_tree_mb")
+        each = (f" (each run: {', '.join(map(str, runs[1]))} / {', '.join(map(str, runs[0]))} MB)" if runs else "")
+        lines += ["", f"GeoRay peak RSS (tree, the median of {m.get('runs', 1)} run(s) at each size) at "
+                      f"{m['side_px'][1]}² px / {m['side_px'][0]}² px (4× the area): "
+                      f"{m['peak_mb'][1]} / {m['peak_mb'][0]} MB = **{m['ratio']}** (target ≤ 1.2){each}; the largest "
                       f"single process: {m['peak_process_mb'][1]} / {m['peak_process_mb'][0]} MB = "
                       f"{m['process_ratio']}."]
     return "\n".join(lines) + "\n"
@@ -147,17 +162,23 @@ def main(argv=None):
                                         args, repeat=args.repeat)
     if "memory" in args.only:
         big = 2 * SCENE_SIDE
-        small = run_input(f"{SCENE_TIER}_{SCENE_SIDE}", images, scene["gsd_m"], scene["utm_epsg"], out, args,
-                          peers=("georay",))["georay"]
         images4, scene4 = synthetic_scene(out / "scenes" / f"{SCENE_TIER}_{big}", big)
-        large = run_input(f"{SCENE_TIER}_{big}", images4, scene4["gsd_m"], scene4["utm_epsg"], out, args,
-                          peers=("georay",))["georay"]
-        res["inputs"][f"synthetic {SCENE_TIER} {big}² px (4× the area), {SCENE_VIEWS} views"] = {"georay": large}
-        res["memory"] = {"side_px": [SCENE_SIDE, big],
-                         "peak_mb": [small["peak_tree_rss_mb"], large["peak_tree_rss_mb"]],
-                         "ratio": _ratio(large["peak_tree_rss_mb"], small["peak_tree_rss_mb"]),
-                         "peak_process_mb": [small["peak_rss_mb"], large["peak_rss_mb"]],
-                         "process_ratio": _ratio(large["peak_rss_mb"], small["peak_rss_mb"])}
+        small, large = {}, {}
+        for i in range(args.repeat):  # alternating sizes: both in the same drift of the machine
+            for side, imgs, sc, recs in ((SCENE_SIDE, images, scene, small), (big, images4, scene4, large)):
+                folder = f"{SCENE_TIER}_{side}" + ("" if i == 0 else f"_mem{i + 1}")
+                rec = run_input(folder, imgs, sc["gsd_m"], sc["utm_epsg"], out, args, peers=("georay",))["georay"]
+                for key in ("peaks_tree_mb", "peaks_process_mb"):
+                    recs.setdefault(key, []).extend(rec[key])
+                recs.setdefault("runs", []).append(rec)
+        res["inputs"][f"synthetic {SCENE_TIER} {big}² px (4× the area), {SCENE_VIEWS} views"] = {
+            "georay": {**large["runs"][0], "peaks_tree_mb": large["peaks_tree_mb"]}}
+        peak = [_median_peak(r, "peaks_tree_mb") for r in (small, large)]
+        process = [_median_peak(r, "peaks_process_mb") for r in (small, large)]
+        res["memory"] = {"side_px": [SCENE_SIDE, big], "runs": args.repeat,
+                         "peaks_tree_mb": [small["peaks_tree_mb"], large["peaks_tree_mb"]],
+                         "peak_mb": peak, "ratio": _ratio(peak[1], peak[0]),
+                         "peak_process_mb": process, "process_ratio": _ratio(process[1], process[0])}
     (out / "speed.json").write_text(json.dumps(res, indent=1))
     md = markdown(res)
     (out / "speed.md").write_text(md)

@@ -93,8 +93,45 @@ def test_gauge_tracking_is_exact_for_any_weights(experiments):
     net = tile["network_identities"]
     assert net["c_trk_m"] < 1e-6 and net["c_inv"] < 1e-6 and net["h_mono_max_change_m"] < 1e-6
     assert 0 < net["float32_spacing_m"] < 1e-4  # the gap between float32 numbers at its relative heights
-    for key in ("tracking_slope", "tracking_c_trk_dsm", "tracking_c_trk_network", "c_inv", "mono_relief_unchanged"):
+    assert net["c_trk_exact_inputs_max_m"] < 1e-9  # on the inputs exact arithmetic gives: the float64 sum's rounding
+    assert 0 <= net["inputs_changed_max"] <= net["inputs_total"] and net["inputs_total"] > 1000
+    for key in ("tracking_slope", "tracking_c_trk_dsm", "tracking_c_trk_network", "tracking_c_trk_network_exact_inputs",
+                "c_inv", "mono_relief_unchanged"):
         assert result["checks"][key]["holds"] is True, key
+
+
+def test_the_exact_input_identity_sees_a_network_that_uses_its_height_centre(experiments, monkeypatch):
+    """A network whose relief depended on the absolute height centre would fail the exact-input identity by
+    what it adds, while the camera-input one could not tell it from rounding."""
+    import torch
+
+    import georay.model as model_pkg
+    from georay.evaluation import experiments_gauge as gauge
+    from georay.evaluation.experiments_runs import TileRuns
+
+    out, result = experiments
+    real_load = model_pkg.load_model
+
+    class Leaky(torch.nn.Module):  # adds 1e-6 × the height centre (m): a few mm at these heights
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+            self.stride, self.num_hypotheses = inner.stride, inner.num_hypotheses
+
+        def forward(self, batch):
+            res = dict(self.inner(batch))
+            res["height_m"] = res["height_m"] + 1e-6 * batch["h_centre_m"].reshape(-1, 1, 1)
+            return res
+
+    def leaky_load(path, device):
+        model, info = real_load(path, device)
+        return Leaky(model), info
+
+    monkeypatch.setattr(model_pkg, "load_model", leaky_load)
+    tile = out / "tiles" / "L1_9000"
+    runs = TileRuns(out, tile, tile / "truth_eval.tif", result["model_path"], "cpu", lambda *_: None)
+    net = gauge.network_identities(runs, [10.0], "cpu")
+    assert net["c_trk_exact_inputs_max_m"] == pytest.approx(1e-5, rel=1e-3)  # 1e-6 × δ = 10 m
 
 
 def test_proposition_one_measures_both_perturbations(experiments):

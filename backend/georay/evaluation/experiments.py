@@ -33,6 +33,8 @@ from georay.evaluation.experiments_views import PERMUTATION_TOLERANCE_M, counter
 FORMAT = "georay-experiments/1"
 SLOPE_TOLERANCE = 1e-6
 NETWORK_C_TRK_MAX_M = 1e-6
+#: the float64 rounding of a height centre of thousands of metres plus δ, with room
+NETWORK_EXACT_C_TRK_MAX_M = 1e-9
 C_INV_MAX = 1e-6
 PROP1_RATIO_MIN = 1e3
 P_MAX = 0.05
@@ -169,6 +171,13 @@ def pool(tiles: list[dict], gains: list[dict], errors, sigmas, permutations: int
                 "network_c_trk_max_m": max(finite(tile_values(("network_identities", "c_trk_max_m"))), default=None),
                 "network_float32_spacing_max_m": max(finite(tile_values(("network_identities", "float32_spacing_m"))),
                                                      default=None),
+                "network_c_trk_exact_inputs_max_m": max(finite(tile_values(("network_identities",
+                                                                            "c_trk_exact_inputs_max_m"))), default=None),
+                "network_inputs_changed_max": max((int(v) for v in finite(tile_values(("network_identities",
+                                                                                       "inputs_changed_max")))),
+                                                  default=None),
+                "network_inputs_total": max((int(v) for v in finite(tile_values(("network_identities", "inputs_total")))),
+                                            default=None),
                 "c_inv_max": max(finite(tile_values(("network_identities", "c_inv"))), default=None),
                 "h_mono_max_change_m": max(finite(tile_values(("network_identities", "h_mono_max_change_m"))),
                                            default=None),
@@ -242,6 +251,10 @@ def checks(pooled: dict) -> dict:
                                         lambda v: v <= max(NETWORK_C_TRK_MAX_M, tr["network_float32_spacing_max_m"] or 0),
                                         f"network C_trk ≤ {NETWORK_C_TRK_MAX_M:g} m or the float32 spacing at its "
                                         "largest relative height (one rounding step of its float32 relief)"),
+        "tracking_c_trk_network_exact_inputs": check(
+            tr.get("network_c_trk_exact_inputs_max_m"), lambda v: v <= NETWORK_EXACT_C_TRK_MAX_M,
+            f"network C_trk ≤ {NETWORK_EXACT_C_TRK_MAX_M:g} m on the inputs exact arithmetic gives (the unshifted "
+            "batch, its height centre moved by δ): the network's own arithmetic"),
         "c_inv": check(tr["c_inv_max"], lambda v: v <= C_INV_MAX, f"C_inv ≤ {C_INV_MAX:g}"),
         "mono_relief_unchanged": check(tr["h_mono_max_change_m"], lambda v: v <= C_INV_MAX,
                                        f"max |Δ h_mono| ≤ {C_INV_MAX:g} m"),

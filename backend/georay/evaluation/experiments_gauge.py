@@ -34,6 +34,7 @@ from georay.evaluation.experiments_runs import NORMAL, TileRuns, on_grid, read_d
 DELTA_RANGE_M = (-10.0, 10.0)
 PROP1_DELTA_M = 5.0  #: the height change whose image shifts are the constant mode of experiment 2
 INVARIANT_KEYS = ("geometry_token", "z_inv", "h_mono_m")  #: outputs no vertical shift may change
+HEIGHT_CENTRE_KEY = "h_centre_m"  #: the one model input a vertical shift moves (georay.model.batch)
 IDENTITY_WINDOW_PX = 160  #: side of the window the network identities are measured on (at most)
 
 
@@ -136,7 +137,11 @@ def network_identities(runs: TileRuns, deltas: list[float], device: str = "cpu")
         between float32 numbers at the largest relative height: the output height is the float64 bracket
         centre plus a float32 relief, so one rounding step of the network's float32 inputs, e.g. of a
         sampling coordinate the shifted cameras give, can move it by that much), ``c_inv`` (max over δ
-        and :data:`INVARIANT_KEYS`) and ``h_mono_max_change_m``.
+        and :data:`INVARIANT_KEYS`) and ``h_mono_max_change_m``; beside them ``c_trk_exact_inputs_max_m``, the
+        same residual for the inputs exact arithmetic would give (every shift-invariant input of the unshifted
+        batch, its height centre moved by δ: the network's own arithmetic), ``inputs_changed_max``, how many of
+        the ``inputs_total`` shift-invariant input numbers the shifted cameras changed (float rounding of the RPC
+        arithmetic).
     """
     import torch
 
@@ -150,21 +155,36 @@ def network_identities(runs: TileRuns, deltas: list[float], device: str = "cpu")
     window = identity_window(views[0].width, views[0].height, model.stride)
     dev = next(model.parameters()).device
     with torch.no_grad():
-        base = model({k: v.to(dev) for k, v in _window_batch(views, rpcs, window, (lo, hi), model).items()})
+        base_batch = {k: v.to(dev) for k, v in _window_batch(views, rpcs, window, (lo, hi), model).items()}
+        base = model(base_batch)
         rows = []
         for delta in deltas:
             moved = [dataclasses.replace(v, rpc=r.shifted_height(delta)) for v, r in zip(views, rpcs)]
-            batch = _window_batch(moved, [v.rpc for v in moved], window, (lo + delta, hi + delta), model)
-            out = model({k: v.to(dev) for k, v in batch.items()})
+            batch = {k: v.to(dev) for k, v in _window_batch(moved, [v.rpc for v in moved], window,
+                                                             (lo + delta, hi + delta), model).items()}
+            out = model(batch)
             res = (out["height_m"] - base["height_m"] - delta).abs()
+            # the inputs exact arithmetic gives: every shift-invariant input the unshifted one, the centre moved by δ
+            exact = model({**base_batch, HEIGHT_CENTRE_KEY: base_batch[HEIGHT_CENTRE_KEY] + delta})
+            changed = sum(_changed(batch[k], base_batch[k]) for k in base_batch if k != HEIGHT_CENTRE_KEY)
             rows.append({"delta_m": delta, "c_trk_m": float(res.mean()), "max_abs_residual_m": float(res.max()),
+                         "exact_inputs_max_abs_residual_m": float((exact["height_m"] - base["height_m"] - delta).abs().max()),
+                         "inputs_changed": changed,
                          **{f"max_change_{k}": float((out[k] - base[k]).abs().max()) for k in INVARIANT_KEYS}})
     rel = float(base["height_rel_m"].abs().max())  # the float32 relief the float64 height adds to its centre
     return {"window": list(window), "per_delta": rows, "c_trk_m": float(np.mean([r["c_trk_m"] for r in rows])),
             "c_trk_max_m": max(r["max_abs_residual_m"] for r in rows),
+            "c_trk_exact_inputs_max_m": max(r["exact_inputs_max_abs_residual_m"] for r in rows),
+            "inputs_changed_max": max(r["inputs_changed"] for r in rows),
+            "inputs_total": sum(int(v.numel()) for k, v in base_batch.items() if k != HEIGHT_CENTRE_KEY),
             "float32_spacing_m": float(np.spacing(np.float32(rel))),
             "c_inv": max(r[f"max_change_{k}"] for r in rows for k in INVARIANT_KEYS),
             "h_mono_max_change_m": max(r["max_change_h_mono_m"] for r in rows)}
+
+
+def _changed(a, b) -> int:
+    """How many numbers of tensor ``a`` differ from ``b`` (all of them where the shapes differ)."""
+    return int((a != b).sum()) if a.shape == b.shape else int(a.numel())
 
 
 def with_row_drift(rpc: RPCModel, eps: float, row_c: float) -> RPCModel:

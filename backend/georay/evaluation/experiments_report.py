@@ -49,12 +49,16 @@ def summary_lines(result: dict) -> list[str]:
     n = len(result["tiles"])
     lines = [f"{n} held-out {result['tier']} tile{'s' if n != 1 else ''} (seeds {result['seed_range']}, "
              f"{result['size_px']} px), model {result['model']}."]
-    track_ok = all(c[k]["holds"] for k in ("tracking_slope", "tracking_c_trk_dsm", "tracking_c_trk_network", "c_inv"))
+    track_ok = all(c[k]["holds"] for k in ("tracking_slope", "tracking_c_trk_dsm", "tracking_c_trk_network_exact_inputs",
+                                           "c_inv") if k in c)
     lines.append(
         f"1. Gauge tracking {'holds' if track_ok else 'does NOT hold'}: moving every camera's height origin by δ "
         f"moved the DSM by δ (slope {_g(tr['slope'], 9)}, intercept {_g(tr['intercept'])} m, C_trk {_g(tr['c_trk_m'])} m on the "
         f"float32 files, whose spacing is {_g(tr['float32_spacing_max_m'])} m; {_g(tr['network_c_trk_max_m'])} m "
-        f"in the network's output, whose float32 relief has spacing {_g(tr['network_float32_spacing_max_m'])} m); "
+        f"in the network's output, whose float32 relief has spacing {_g(tr['network_float32_spacing_max_m'])} m, "
+        f"where the shifted cameras changed {_g(tr.get('network_inputs_changed_max'))} of its "
+        f"{_g(tr.get('network_inputs_total'))} shift-invariant input numbers by float rounding; "
+        f"{_g(tr.get('network_c_trk_exact_inputs_max_m'))} m on the inputs exact arithmetic gives); "
         f"the shift-invariant quantities changed by at most "
         f"{_g(tr['c_inv_max'])} and the monocular relief by {_g(tr['h_mono_max_change_m'])} m.")
     lines.append(
