@@ -171,8 +171,9 @@ def main(argv=None):
                 for key in ("peaks_tree_mb", "peaks_process_mb"):
                     recs.setdefault(key, []).extend(rec[key])
                 recs.setdefault("runs", []).append(rec)
+        middle = sorted(large["runs"], key=lambda r: r.get("peak_tree_rss_mb") or 0)[(len(large["runs"]) - 1) // 2]
         res["inputs"][f"synthetic {SCENE_TIER} {big}² px (4× the area), {SCENE_VIEWS} views"] = {
-            "georay": {**large["runs"][0], "peaks_tree_mb": large["peaks_tree_mb"]}}
+            "georay": {**middle, "walls_s": [r["wall_s"] for r in large["runs"]]}}  # the run of median peak
         peak = [_median_peak(r, "peaks_tree_mb") for r in (small, large)]
         process = [_median_peak(r, "peaks_process_mb") for r in (small, large)]
         res["memory"] = {"side_px": [SCENE_SIDE, big], "runs": args.repeat,
