@@ -56,8 +56,8 @@ def summary_lines(result: dict) -> list[str]:
         f"moved the DSM by δ (slope {_g(tr['slope'], 9)}, intercept {_g(tr['intercept'])} m, C_trk {_g(tr['c_trk_m'])} m on the "
         f"float32 files, whose spacing is {_g(tr['float32_spacing_max_m'])} m; {_g(tr['network_c_trk_max_m'])} m "
         f"in the network's output, whose float32 relief has spacing {_g(tr['network_float32_spacing_max_m'])} m, "
-        f"where the shifted cameras changed {_g(tr.get('network_inputs_changed_max'))} of its "
-        f"{_g(tr.get('network_inputs_total'))} shift-invariant input numbers by float rounding; "
+        f"where the shifted cameras changed up to {_g(tr.get('network_inputs_changed_max'))} of a tile's "
+        f"{_g(tr.get('network_inputs_total'))} or fewer shift-invariant input numbers by float rounding; "
         f"{_g(tr.get('network_c_trk_exact_inputs_max_m'))} m on the inputs exact arithmetic gives); "
         f"the shift-invariant quantities changed by at most "
         f"{_g(tr['c_inv_max'])} and the monocular relief by {_g(tr['h_mono_max_change_m'])} m.")
