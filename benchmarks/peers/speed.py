@@ -85,18 +85,42 @@ def run_input(name: str, images, resolution_m: float, epsg: int, out: Path, args
     rows = {}
     for method, recs in runs.items():
         ok = sorted((r for r in recs if r.get("dsm")), key=lambda r: r["wall_s"]) or recs
-        rows[method] = {**ok[(len(ok) - 1) // 2], "walls_s": [r["wall_s"] for r in recs],
-                        "peaks_tree_mb": [r.get("peak_tree_rss_mb") for r in recs],
-                        "peaks_process_mb": [r.get("peak_rss_mb") for r in recs]}
+        rows[method] = {**ok[(len(ok) - 1) // 2], "walls_s": [r["wall_s"] for r in recs]}
     return rows
 
 
-def _median_peak(rec: dict, key: str):
-    """The median of a method's peaks over its runs (None where a run has none)."""
+def _median_peak(recs: list[dict], key: str):
+    """The median of ``key`` (a peak RSS) over the runs ``recs`` (None where no run has one)."""
     import statistics
 
-    peaks = [p for p in rec.get(key, []) if p]
+    peaks = [r[key] for r in recs if r.get(key)]
     return round(statistics.median(peaks), 1) if peaks else None
+
+
+def memory_part(images, scene, out: Path, args) -> tuple[dict, dict]:
+    """GeoRay on the scene and on one of twice its side, ``args.repeat`` times each, alternating.
+
+    Returns:
+        (the 4×-area input's table row: its run of median peak, with every run's wall time; the
+        ``memory`` record: each run's peaks, the median peaks and their ratio).
+    """
+    big = 2 * SCENE_SIDE
+    images4, scene4 = synthetic_scene(out / "scenes" / f"{SCENE_TIER}_{big}", big)
+    runs: dict[int, list] = {SCENE_SIDE: [], big: []}
+    for i in range(args.repeat):  # alternating sizes: both in the same drift of the machine
+        for side, imgs, sc in ((SCENE_SIDE, images, scene), (big, images4, scene4)):
+            folder = f"{SCENE_TIER}_{side}" + ("" if i == 0 else f"_mem{i + 1}")
+            runs[side].append(run_input(folder, imgs, sc["gsd_m"], sc["utm_epsg"], out, args,
+                                        peers=("georay",))["georay"])
+    small, large = runs[SCENE_SIDE], runs[big]
+    middle = sorted(large, key=lambda r: r.get("peak_tree_rss_mb") or 0)[(len(large) - 1) // 2]
+    peak = [_median_peak(r, "peak_tree_rss_mb") for r in (small, large)]
+    process = [_median_peak(r, "peak_rss_mb") for r in (small, large)]
+    memory = {"side_px": [SCENE_SIDE, big], "runs": args.repeat,
+              "peaks_tree_mb": [[r.get("peak_tree_rss_mb") for r in recs] for recs in (small, large)],
+              "peak_mb": peak, "ratio": _ratio(peak[1], peak[0]),
+              "peak_process_mb": process, "process_ratio": _ratio(process[1], process[0])}
+    return {**middle, "walls_s": [r["wall_s"] for r in large]}, memory
 
 
 def _ratio(a, b):
@@ -161,25 +185,9 @@ def main(argv=None):
         res["inputs"][name] = run_input(f"{SCENE_TIER}_{SCENE_SIDE}", images, scene["gsd_m"], scene["utm_epsg"], out,
                                         args, repeat=args.repeat)
     if "memory" in args.only:
-        big = 2 * SCENE_SIDE
-        images4, scene4 = synthetic_scene(out / "scenes" / f"{SCENE_TIER}_{big}", big)
-        small, large = {}, {}
-        for i in range(args.repeat):  # alternating sizes: both in the same drift of the machine
-            for side, imgs, sc, recs in ((SCENE_SIDE, images, scene, small), (big, images4, scene4, large)):
-                folder = f"{SCENE_TIER}_{side}" + ("" if i == 0 else f"_mem{i + 1}")
-                rec = run_input(folder, imgs, sc["gsd_m"], sc["utm_epsg"], out, args, peers=("georay",))["georay"]
-                for key in ("peaks_tree_mb", "peaks_process_mb"):
-                    recs.setdefault(key, []).extend(rec[key])
-                recs.setdefault("runs", []).append(rec)
-        middle = sorted(large["runs"], key=lambda r: r.get("peak_tree_rss_mb") or 0)[(len(large["runs"]) - 1) // 2]
-        res["inputs"][f"synthetic {SCENE_TIER} {big}² px (4× the area), {SCENE_VIEWS} views"] = {
-            "georay": {**middle, "walls_s": [r["wall_s"] for r in large["runs"]]}}  # the run of median peak
-        peak = [_median_peak(r, "peaks_tree_mb") for r in (small, large)]
-        process = [_median_peak(r, "peaks_process_mb") for r in (small, large)]
-        res["memory"] = {"side_px": [SCENE_SIDE, big], "runs": args.repeat,
-                         "peaks_tree_mb": [small["peaks_tree_mb"], large["peaks_tree_mb"]],
-                         "peak_mb": peak, "ratio": _ratio(peak[1], peak[0]),
-                         "peak_process_mb": process, "process_ratio": _ratio(process[1], process[0])}
+        row, res["memory"] = memory_part(images, scene, out, args)
+        res["inputs"][f"synthetic {SCENE_TIER} {2 * SCENE_SIDE}² px (4× the area), {SCENE_VIEWS} views"] = {
+            "georay": row}
     (out / "speed.json").write_text(json.dumps(res, indent=1))
     md = markdown(res)
     (out / "speed.md").write_text(md)
