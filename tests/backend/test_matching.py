@@ -82,6 +82,24 @@ def test_splat_keeps_the_highest_point_per_cell():
     assert (dsm[5, 5], w[5, 5]) == (2.0, 5.0) and np.isfinite(w).sum() == 2
 
 
+def test_splat_with_a_confidence_ratio_lets_only_the_surest_points_of_a_cell_compete():
+    grid = Grid.north_up(32740, 0.0, 10.0, 1.0, 10, 10)
+    # cell (0, 0): ground at 1 m, σ 0.2; an uncertain point 12 m up (a facade's ray cut too high), σ 6
+    # cell (5, 5): a roof edge, 8 m at σ 0.5 and the ground below its edge, 0 m at σ 0.4
+    x = np.array([0.2, 0.7, 5.5, 5.6])
+    y = np.array([9.5, 9.6, 4.5, 4.4])
+    z = np.array([1.0, 12.0, 8.0, 0.0])
+    s = np.array([0.2, 6.0, 0.5, 0.4])
+    dsm, sig = splat_points(grid, x, y, z, s)
+    assert (dsm[0, 0], dsm[5, 5]) == (12.0, 8.0)  # the highest point, however unsure
+    dsm, sig, w = splat_points(grid, x, y, z, s, np.array([1.0, 2.0, 3.0, 4.0]), confidence=1.5)
+    assert dsm[0, 0] == 1.0 and sig[0, 0] == pytest.approx(0.2) and w[0, 0] == 1.0  # 6 > 1.5 × 0.2
+    assert dsm[5, 5] == 8.0 and w[5, 5] == 3.0  # 0.5 ≤ 1.5 × 0.4: both compete, the roof is higher
+    dsm, _ = splat_points(grid, x, y, z, s, confidence=1.0)
+    assert (dsm[0, 0], dsm[5, 5]) == (1.0, 0.0)  # the surest point of each cell
+    assert np.isfinite(dsm).sum() == 2
+
+
 def test_rays_cut_at_a_flat_surface_fill_the_grid(pair):
     from georay.camera.geodesy import lonlat_to_utm
 

@@ -60,7 +60,13 @@ of the code that made them did not hold):
   new heights, and σ's sum moves with them (each cell keeps the σ of the ray it takes); the grid is the same.
 - the uncertain heights (σ over 3 px of track) try their neighbours' heights by NCC before the
   refinement (``georay.reconstruct.propagation``, margin 0.2, floor 0.7): new heights; and the reference
-  became block means with tolerances instead of sha256 sums (see above); the grid is the same.
+  became block means with tolerances instead of sha256 sums (see above); the grid is the same;
+- a cell keeps the highest of its rays whose σ is within 1.2× the cell's smallest
+  (``georay.reconstruct.worker.SPLAT_SIGMA_RATIO``; was the highest ray, however unsure; validation seeds
+  8000–8009: Abs. MAE L1 0.756 → 0.758, L2 1.054 → 1.046, L3 6.991 → 6.837, L4 2.254 → 2.247, L5 1.859 →
+  1.847 m) and σ recalibrated on the same 50 tiles (σ' = √(σ² + (0.15 px·m)²), was 0.30 px, fitted before
+  the refinement and the propagation): on this scene block means of the DSM move by at most 0.98 m (median
+  0), of σ by at most 0.88 m; the grid and the valid cells are the same.
 """
 
 from pathlib import Path

@@ -3,7 +3,9 @@
 The network predicts a height H (and σ) per reference pixel. Each pixel's ray, cut at its
 height, is a 3-D point ``L_r(p, H)``; its UTM (x, y) falls into one output cell. The DSM keeps
 the highest point per cell (a surface model sees roofs, not the ground beneath their edges), σ
-that point's σ; cells hit by no point but surrounded by hit ones (sampling gaps) are filled by
+that point's σ; with a confidence ratio r, the highest of the points whose σ is at most r × the
+cell's smallest (an unsure point cut too high does not cover a sure one). Cells hit by no point
+but surrounded by hit ones (sampling gaps) are filled by
 GDAL's inverse-distance fill within a small radius, larger gaps (occlusions) stay nodata.
 """
 
@@ -21,11 +23,12 @@ from georay.grid import Grid
 warnings.filterwarnings("ignore", message="Dataset has no geotransform", module=r"rasterio\.fill")
 
 
-def splat_points(grid: Grid, x, y, z, *values):
+def splat_points(grid: Grid, x, y, z, *values, confidence=None):
     """Highest point per cell: (dsm, *rasters) float32 [H, W], each value of that point, NaN where none fell.
 
     A point counts where x, y, z and every value are finite; the cell's choice is made once for all
-    the values (one sort).
+    the values (one sort). ``confidence`` (σ ratio r, with σ the first value): only the points whose σ is
+    at most r × the smallest σ in their cell compete for the highest.
     """
     x, y, z = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (x, y, z))
     values = [np.asarray(v, dtype=np.float64).reshape(-1) for v in values]
@@ -36,6 +39,12 @@ def splat_points(grid: Grid, x, y, z, *values):
     inside = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
     flat = row[inside] * grid.width + col[inside]
     index = np.flatnonzero(ok)[inside]  # the points that count, in the cells' order below
+    if confidence is not None and flat.size:
+        sig = values[0][index]
+        best = np.full(grid.height * grid.width, np.inf)
+        np.minimum.at(best, flat, sig)
+        keep = sig <= confidence * best[flat]
+        flat, index = flat[keep], index[keep]
     columns = [z] + values
     rasters = [np.full(grid.height * grid.width, np.nan, dtype=np.float64) for _ in columns]
     if flat.size:

@@ -3,7 +3,8 @@
 Each output pixel of the estimator is cut into ``sub`` × ``sub`` sub-rays so that every output
 cell receives several rays; the sub-rays' heights are bilinear on smooth ground and the pixel's
 own across an edge (:func:`upsample_heights`). Cut at those heights, the rays are gridded onto
-the window's box of output cells (highest point per cell, small gaps filled), each cell with
+the window's box of output cells (per cell the highest of its surest points, :data:`SPLAT_SIGMA_RATIO`;
+small gaps filled), each cell with
 the blend weight of its ray (linear ramps over the window overlap). The optional next-view gain
 (:mod:`georay.reconstruct.next_view`) is gridded like σ: each cell takes its chosen ray's value.
 """
@@ -28,6 +29,11 @@ from georay.reconstruct.rasterize import fill_small_gaps, fill_values, splat_poi
 
 EDGE_M = 2.0  # a height step between neighbouring output pixels above this is an edge, not a slope
 FILL_PX = 3.0  # largest sampling gap (cells) filled in a window's grid
+#: a cell keeps the highest of its rays whose σ is at most this many times the cell's smallest σ: a ray cut
+#: high and unsure (an oblique view's facade, a street beside a tower) does not cover a sure one below it,
+#: while a roof edge keeps its roof. Chosen on validation seeds 8000–8009 (BENCHMARKS.md): Abs. MAE against
+#: the plain highest ray L1 +0.3 %, L2 −0.8 %, L3 −2.2 %, L4 −0.3 %, L5 −0.7 %; 1.0 (the surest ray) cost L1 2.7 %
+SPLAT_SIGMA_RATIO = 1.2
 
 
 @dataclass
@@ -162,9 +168,9 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
         height, sigma: the estimator's [oh, ow] output (m); gain: its next-view gain (m) or None.
 
     Returns:
-        (dsm, sigma, weight, gain) float32 [rows, cols] of ``task.cells``: the highest point per
-        cell, its σ, its blend weight and its gain (None without ``gain``), small gaps filled,
-        NaN elsewhere.
+        (dsm, sigma, weight, gain) float32 [rows, cols] of ``task.cells``: per cell the highest of
+        the points whose σ is within :data:`SPLAT_SIGMA_RATIO` of its smallest, that point's σ, blend
+        weight and gain (None without ``gain``), small gaps filled, NaN elsewhere.
     """
     c0, r0, w, h = task.window
     oh, ow = height.shape
@@ -182,14 +188,15 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
     _, _, X, Y = localize_rays(task.ref_rpc, cols, rows, np.where(ok, H, fill), task.grid.epsg)
     x, y = X[ok], Y[ok]
     box = task.grid.subgrid(*task.cells)
-    dsm, sig, wcell = splat_points(box, x, y, H[ok], S[ok], W[ok])  # with the blend weight of each cell's ray
+    conf = SPLAT_SIGMA_RATIO
+    dsm, sig, wcell = splat_points(box, x, y, H[ok], S[ok], W[ok], confidence=conf)  # with the blend weight of each cell's ray
     hit = np.isfinite(dsm)
     dsm, sig = fill_small_gaps(dsm, sig, FILL_PX)
     wcell = fill_values(np.nan_to_num(wcell, nan=0.0), hit, FILL_PX)
     if gain is None:
         return dsm, sig, wcell, None
     _, G = upsample_heights(height, gain, sub)  # the heights' choice of bilinear or own value, as for σ
-    _, gcell = splat_points(box, x, y, H[ok], G[ok])  # the gain of each cell's chosen ray
+    _, _, gcell = splat_points(box, x, y, H[ok], S[ok], G[ok], confidence=conf)  # the gain of each cell's chosen ray
     return dsm, sig, wcell, fill_values(gcell, hit, FILL_PX)
 
 
