@@ -188,15 +188,15 @@ def _grid_window(task: WindowTask, height: np.ndarray, sigma: np.ndarray, stride
     _, _, X, Y = localize_rays(task.ref_rpc, cols, rows, np.where(ok, H, fill), task.grid.epsg)
     x, y = X[ok], Y[ok]
     box = task.grid.subgrid(*task.cells)
-    conf = SPLAT_SIGMA_RATIO
-    dsm, sig, wcell = splat_points(box, x, y, H[ok], S[ok], W[ok], confidence=conf)  # with the blend weight of each cell's ray
+    # with the blend weight of each cell's ray; only a cell's surest rays compete for its highest
+    dsm, sig, wcell = splat_points(box, x, y, H[ok], S[ok], W[ok], confidence=SPLAT_SIGMA_RATIO)
     hit = np.isfinite(dsm)
     dsm, sig = fill_small_gaps(dsm, sig, FILL_PX)
     wcell = fill_values(np.nan_to_num(wcell, nan=0.0), hit, FILL_PX)
     if gain is None:
         return dsm, sig, wcell, None
     _, G = upsample_heights(height, gain, sub)  # the heights' choice of bilinear or own value, as for σ
-    _, _, gcell = splat_points(box, x, y, H[ok], S[ok], G[ok], confidence=conf)  # the gain of each cell's chosen ray
+    _, _, gcell = splat_points(box, x, y, H[ok], S[ok], G[ok], confidence=SPLAT_SIGMA_RATIO)  # the chosen ray's gain
     return dsm, sig, wcell, fill_values(gcell, hit, FILL_PX)
 
 
