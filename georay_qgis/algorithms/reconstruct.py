@@ -12,7 +12,6 @@ from qgis.core import (
     QgsGeometry,
     QgsProcessing,
     QgsProcessingException,
-    QgsProcessingParameterBoolean,
     QgsProcessingParameterDefinition,
     QgsProcessingParameterEnum,
     QgsProcessingParameterExtent,
@@ -54,7 +53,6 @@ def reconstruct_args(
     vertical_datum=None,
     scheduler=None,
     out_next_view=None,
-    every_reference=False,
 ):
     """The ``georay reconstruct`` argument list.
 
@@ -73,7 +71,6 @@ def reconstruct_args(
         vertical_datum: ``ellipsoid`` or ``egm96``; None = the backend's (the ellipsoid).
         scheduler: None (in-process), ``local``, ``threads`` or ``tcp://host:port``.
         out_next_view: GeoTIFF path of the expected σ reduction with one more view; None = not written.
-        every_reference: every view in turn as the reference, merged (``--references all``; N times the time).
     """
     if len(views) < 2:
         raise ValueError("reconstruct needs at least two views")
@@ -82,8 +79,6 @@ def reconstruct_args(
     args = ["--images", *[str(v) for v in views]]
     if reference_view is not None:
         args += ["--reference-view", str(int(reference_view))]
-    if every_reference:
-        args += ["--references", "all"]
     if aoi_lonlat is not None:
         args += ["--aoi", ",".join(f"{float(v):.9f}" for v in aoi_lonlat)]
     if aoi_file is not None:
@@ -145,7 +140,6 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
 
     VIEWS = "VIEWS"
     REFERENCE_VIEW = "REFERENCE_VIEW"
-    EVERY_REFERENCE = "EVERY_REFERENCE"
     AOI = "AOI"
     AOI_LAYER = "AOI_LAYER"
     RESOLUTION = "RESOLUTION"
@@ -169,9 +163,6 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         "Views: the images as delivered, with RPC tags, .RPB, _RPC.TXT or RPC XML next to them; "
         "they must see the same ground (checked from their RPC footprints before the run). "
         "Reference view: one of the views, whose grid and footprint the DSM follows; empty = the first. "
-        "Every view as the reference: for dense cities with tall buildings, each view in turn is the "
-        "reference and the results are merged cell by cell by their σ, so that a street one view cannot "
-        "see comes from another; it takes N times as long for N views (on open terrain it does not help). "
         "Area of interest: an extent, or a polygon layer (use one, not both); empty = the reference "
         "view's footprint. Resolution: the output cell size in metres; empty = the reference view's "
         "ground sample distance. Vertical datum: empty = the WGS84 ellipsoid (the RPC frame).\n\n"
@@ -192,9 +183,6 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
         self.addParameter(QgsProcessingParameterMultipleLayers(self.VIEWS, self.tr("Views (images with RPC cameras)"), QgsProcessing.TypeRaster))
         self.addParameter(without_hillshade_twins(QgsProcessingParameterRasterLayer(  # no DSM hillshade twins listed
             self.REFERENCE_VIEW, self.tr("Reference view (empty = the first view)"), optional=True)))
-        self.addParameter(QgsProcessingParameterBoolean(
-            self.EVERY_REFERENCE, self.tr("Every view as the reference (dense cities; N times the time)"),
-            defaultValue=False))
         self.addParameter(QgsProcessingParameterExtent(self.AOI, self.tr("Area of interest (extent)"), optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.AOI_LAYER, self.tr("Area of interest (polygon layer)"), [QgsProcessing.TypeVectorPolygon], optional=True))
@@ -312,7 +300,6 @@ class ReconstructAlgorithm(GeoRayAlgorithm):
             if given(parameters, self.VERTICAL_DATUM) else None,
             scheduler=(self.parameterAsString(parameters, self.SCHEDULER, context) or "").strip() or None,
             out_next_view=out_next,
-            every_reference=self.parameterAsBool(parameters, self.EVERY_REFERENCE, context),
         )
         outputs = [out_dsm, out_sigma] + ([out_next] if out_next else [])
         refuse_overwrite({"DSM output": out_dsm, "σ output": out_sigma, "σ-reduction output": out_next},

@@ -27,15 +27,6 @@ def test_reconstruct_args_defaults_and_aoi_file(qgis_app):
         reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", aoi_lonlat=(0, 0, 1, 1), aoi_file="x")
 
 
-def test_reconstruct_args_ask_for_every_reference_only_when_set(qgis_app):
-    from georay_qgis.algorithms.reconstruct import reconstruct_args
-
-    args = reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif", reference_view=1, every_reference=True)
-    assert args == ["--images", "a.tif", "b.tif", "--reference-view", "1", "--references", "all",
-                    "--out-dsm", "d.tif", "--out-sigma", "s.tif"]
-    assert "--references" not in reconstruct_args(["a.tif", "b.tif"], "d.tif", "s.tif")
-
-
 def test_reconstruct_args_pass_the_band_only_when_set(qgis_app):
     from georay_qgis.algorithms.reconstruct import reconstruct_args
 

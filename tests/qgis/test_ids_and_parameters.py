@@ -3,7 +3,7 @@
 import pytest
 
 EXPECTED = {
-    "reconstruct": ["VIEWS", "REFERENCE_VIEW", "EVERY_REFERENCE", "AOI", "AOI_LAYER", "RESOLUTION", "DEVICE", "MODEL",
+    "reconstruct": ["VIEWS", "REFERENCE_VIEW", "AOI", "AOI_LAYER", "RESOLUTION", "DEVICE", "MODEL",
                     "BAND", "VERTICAL_DATUM", "SCHEDULER", "OUTPUT_DSM", "OUTPUT_SIGMA", "OUTPUT_NEXT_VIEW"],
     "applycontrol": ["DSM", "CONTROL_POINTS", "HEIGHT_FIELD", "MODE", "FIT", "OUTPUT", "OUTPUT_RESIDUALS", "OUTPUT_REPORT"],
     "scoreagainstreference": ["DSM", "SIGMA", "REFERENCE", "REFERENCE_POINTS", "REFERENCE_FILE", "REFERENCE_CRS",

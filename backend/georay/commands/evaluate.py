@@ -15,16 +15,15 @@ HELP = "held-out evaluation table of a model on synthetic tiles: method rows x c
 
 def add_arguments(p) -> None:
     """Declare the command's options."""
-    from georay.evaluation.benchmark import DEFAULT_METHODS, METHODS
+    from georay.evaluation.benchmark import METHODS
 
     p.add_argument("--model", default=None, help="model file (default: the embedded GeoRay model)")
     p.add_argument("--tiers", nargs="+", default=None, help="tiers to evaluate (default: every tier, L1 … L5)")
     p.add_argument("--seeds", default=None, help="inclusive range A-B (or one seed) of held-out seeds only "
                    "(default: the first ten held-out seeds, HELD_OUT_SEED of georay.synth.tiers and up)")
     p.add_argument("--size", type=int, default=512, help="tile width and height in pixels (default 512)")
-    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=list(METHODS), metavar="METHOD",
-                   help="the method rows: " + ", ".join(f"'{m}'" for m in METHODS) + " (default: all but "
-                   + ", ".join(f"'{m}'" for m in METHODS if m not in DEFAULT_METHODS) + ")")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), metavar="METHOD",
+                   help="subset of the method rows: " + ", ".join(f"'{m}'" for m in METHODS))
     p.add_argument("--out", required=True, help="output folder: tiles, reconstructions, results.json, results.md")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--render-only", action="store_true", help="only rewrite OUT/results.md from OUT/results.json")

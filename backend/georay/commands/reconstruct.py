@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import fields
 
-from georay.reconstruct.job import ESTIMATORS, MAX_VIEWS, REFERENCES, VERTICAL_DATUMS, ReconstructJob, job_default
+from georay.reconstruct.job import ESTIMATORS, MAX_VIEWS, VERTICAL_DATUMS, ReconstructJob, job_default
 
 NAME = "reconstruct"
 HELP = "reconstruct a DSM and its per-pixel uncertainty (sigma) from two or more RPC views"
@@ -19,10 +19,6 @@ def add_arguments(p):
     p.add_argument("--images", nargs="+", required=True, help=f"2 to {MAX_VIEWS} images with RPC metadata")
     p.add_argument("--reference-view", type=int, default=d("reference_view"),
                    help=f"index of the reference view (default {d('reference_view')})")
-    p.add_argument("--references", choices=REFERENCES, default=d("references"),
-                   help="one: the reference view's pixels; all: every view in turn as the reference, each cell from "
-                        "its surest pass, so that ground one view cannot see between tall buildings comes from "
-                        f"another (for dense cities; N views: N times the time; default {d('references')})")
     aoi = p.add_mutually_exclusive_group()
     aoi.add_argument("--aoi", default=d("aoi"), help="area of interest minlon,minlat,maxlon,maxlat (degrees)")
     aoi.add_argument("--aoi-file", default=d("aoi_file"), help="area of interest: a GeoJSON polygon")

@@ -19,19 +19,16 @@ from pathlib import Path
 
 from georay.io import write_text
 
-#: method rows: name → (estimator, fusion, datum, references) of :class:`georay.reconstruct.pipeline.ReconstructJob`
+#: method rows: name → (estimator, fusion, datum) of :class:`georay.reconstruct.pipeline.ReconstructJob`
 METHODS = {
-    "GeoRay": ("network", None, None, "one"),
-    "GeoRay every reference": ("network", None, None, "all"),
-    "mv-only": ("network", "mv-only", None, "one"),
-    "mono-only": ("network", "mono-only", None, "one"),
-    "fixed w=0.5": ("network", "fixed:0.5", None, "one"),
-    "anchor-only datum": ("network", None, "anchor-only", "one"),
-    "no datum head": ("network", None, "none", "one"),
-    "plane sweep (classical)": ("sweep", None, None, "one"),
+    "GeoRay": ("network", None, None),
+    "mv-only": ("network", "mv-only", None),
+    "mono-only": ("network", "mono-only", None),
+    "fixed w=0.5": ("network", "fixed:0.5", None),
+    "anchor-only datum": ("network", None, "anchor-only"),
+    "no datum head": ("network", None, "none"),
+    "plane sweep (classical)": ("sweep", None, None),
 }
-#: the rows ``georay evaluate`` runs when none are named: every reference takes N times the time, so it is asked for
-DEFAULT_METHODS = [m for m in METHODS if m != "GeoRay every reference"]
 #: control budgets k: ground control points applied before scoring
 BUDGETS = (0, 1, 10)
 
@@ -100,12 +97,12 @@ def _method_rows(out: Path, tier: str, seed: int, name: str, truth: Path, model,
     from georay.evaluation.protocol import pick_control_points, reconstruct_once, write_points_csv
     from georay.evaluation.score import headline, score_files
 
-    estimator, fusion, datum, references = METHODS[name]
+    estimator, fusion, datum = METHODS[name]
     tile, rec = out / "tiles" / f"{tier}_{seed}", out / "rec" / f"{tier}_{seed}" / method_slug(name)
     label = {"tier": tier, "seed": seed, "method": name}
     try:
         dsm, sig, info = reconstruct_once(tile, rec, model=model, device=device, fusion=fusion, datum=datum,
-                                          estimator=estimator, references=references)
+                                          estimator=estimator)
     except Exception as exc:  # a failed tile is a result: record it, go on
         log(f"{tier} {seed} {name}: FAILED {exc}")
         return [{**label, "k": 0, "error": str(exc)}]

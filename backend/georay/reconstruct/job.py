@@ -16,10 +16,6 @@ from georay.errors import BadInput
 MAX_VIEWS = 6
 ESTIMATORS = ("network", "sweep")  # the GeoRay network, or the classical plane-sweep baseline
 VERTICAL_DATUMS = ("ellipsoid", "egm96")
-#: ``one``: the reference view's pixels; ``all``: every view in turn as the reference, each cell from its
-#: surest pass (:mod:`georay.reconstruct.references`): ground that one view cannot see between tall
-#: buildings is seen by another, for N times the time
-REFERENCES = ("one", "all")
 MIN_WINDOW_PX = 32
 
 
@@ -32,9 +28,7 @@ class ReconstructJob:
         out_dsm, out_sigma: GeoTIFF paths to write (two different files).
         out_next_view: optional third GeoTIFF on the DSM grid: the expected σ reduction (m) if one
             more view were added (:mod:`georay.reconstruct.next_view`); None = not written.
-        reference_view: index into ``images`` of the view whose pixels are reconstructed (with
-            ``references`` ``all``: the first of the passes, whose grid the others share).
-        references: one of :data:`REFERENCES`.
+        reference_view: index into ``images`` of the view whose pixels are reconstructed.
         aoi: area of interest ``"minlon,minlat,maxlon,maxlat"`` degrees, or None.
         aoi_file: area of interest as a GeoJSON polygon file, or None.
         resolution_m: output cell size, metres; None = the reference view's ground sample distance.
@@ -60,7 +54,6 @@ class ReconstructJob:
     out_sigma: str
     out_next_view: str | None = None
     reference_view: int = 0
-    references: str = "one"
     aoi: str | None = None
     aoi_file: str | None = None
     resolution_m: float | None = None
@@ -103,8 +96,6 @@ def check_job(job: ReconstructJob) -> None:
     _check_views(job)
     if job.vertical_datum not in VERTICAL_DATUMS:
         raise BadInput(f"--vertical-datum {job.vertical_datum!r}: choose {' or '.join(VERTICAL_DATUMS)}")
-    if job.references not in REFERENCES:
-        raise BadInput(f"--references {job.references!r}: choose {' or '.join(REFERENCES)}")
     if job.estimator not in ESTIMATORS:
         raise BadInput(f"--estimator {job.estimator!r}: choose {' or '.join(ESTIMATORS)}")
     _check_numbers(job)

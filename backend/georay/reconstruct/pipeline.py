@@ -61,9 +61,6 @@ MIN_RELIABLE_PX = 384
 def reconstruct(job: ReconstructJob, reporter) -> dict:
     """Run a reconstruction; writes ``job.out_dsm``, ``job.out_sigma`` (and ``job.out_next_view``) atomically.
 
-    With ``job.references == "all"`` every view in turn is the reference and the passes are merged
-    (:mod:`georay.reconstruct.references`).
-
     Returns:
         JSON-ready outputs: paths, grid, bracket, pointing corrections, timings, device, the band
         read and ``warnings`` (each also logged at level warning).
@@ -72,25 +69,8 @@ def reconstruct(job: ReconstructJob, reporter) -> dict:
         BadInput: a job, view, area of interest or resolution that cannot give a DSM (most
             before any pixel is read), or a result without a single height (nothing is written).
     """
-    check_job(job)
-    if job.references == "all":
-        from georay.reconstruct.references import reconstruct_every_reference
-
-        return reconstruct_every_reference(job, reporter, reconstruct_pass)
-    return reconstruct_pass(job, reporter)[0]
-
-
-def reconstruct_pass(job: ReconstructJob, reporter, layout: tuple | None = None) -> tuple[dict, tuple]:
-    """One reconstruction with ``job.reference_view`` as the reference (the job checked).
-
-    Args:
-        layout: (output grid, region polygon) to reconstruct onto, from an earlier pass over the same
-            views; None = this pass's own, from its reference view.
-
-    Returns:
-        (the outputs of :func:`reconstruct`, the (grid, region) it used).
-    """
     t_start = time.monotonic()
+    check_job(job)
     aoi = parse_aoi(job.aoi, job.aoi_file)
     views = _open_views(job, reporter)
     reporter.progress(0.01, "opening views")
@@ -107,7 +87,7 @@ def reconstruct_pass(job: ReconstructJob, reporter, layout: tuple | None = None)
     reporter.log(f"height bracket {sweep.lo_m:.1f} .. {sweep.hi_m:.1f} m (RPC frame; RPC offset "
                  f"{ref.rpc.h_off:.1f} m), {100 * sweep.confident_fraction:.0f} % of the coarse sweep confident")
 
-    region = _region(views, aoi, sweep.median_m) if layout is None else layout[1]
+    region = _region(views, aoi, sweep.median_m)
     window = reference_window_for(ref, region, sweep.lo_m, sweep.hi_m)
 
     corrected, pointing = [s.rpc for s in srcs], []
@@ -115,7 +95,7 @@ def reconstruct_pass(job: ReconstructJob, reporter, layout: tuple | None = None)
         reporter.progress(0.06, "pointing correction")
         corrected, pointing = correct_pointing(ref, srcs, window, bracket, reporter, sweep, factor)
 
-    grid = _output_grid(region, ref.rpc, window, sweep.median_m, job.resolution_m) if layout is None else layout[0]
+    grid = _output_grid(region, ref.rpc, window, sweep.median_m, job.resolution_m)
 
     plan = plan_windows(job, ref, srcs, corrected, window, sweep, factor, grid, estimator.stride)
     if not plan.tasks:
@@ -132,7 +112,7 @@ def reconstruct_pass(job: ReconstructJob, reporter, layout: tuple | None = None)
         reporter.progress(0.96, "overviews")
     reporter.progress(1.0, "done")
     secs = stats.pop("window_seconds")
-    return ({
+    return {
         "dsm": str(job.out_dsm), "sigma": str(job.out_sigma), "epsg": grid.epsg, "resolution_m": grid.resolution_m,
         "width": grid.width, "height": grid.height, "coverage": writer.valid / max(writer.inside, 1),
         "bracket_m": list(bracket), "pointing": pointing, "estimator": estimator.name,
@@ -140,7 +120,7 @@ def reconstruct_pass(job: ReconstructJob, reporter, layout: tuple | None = None)
         "window_seconds_median": float(np.median(secs)), "peak_open_blocks": writer.peak_blocks,
         "reference_window": list(window), "vertical_datum": job.vertical_datum, "band": job.band,
         "warnings": warnings, **stats, **({"next_view_gain": str(job.out_next_view)} if job.out_next_view else {}),
-    }, (grid, region))
+    }
 
 
 def _workers(job: ReconstructJob, estimator) -> int | None:

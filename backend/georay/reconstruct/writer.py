@@ -29,19 +29,6 @@ def blocks_touched(cells) -> list[tuple[int, int]]:
             for bj in range(c0 // BLOCK, (c0 + nc - 1) // BLOCK + 1)]
 
 
-def region_cells(grid: Grid, region, r0: int, c0: int, h: int, w: int):
-    """Which cells of the block at (r0, c0) of h × w cells lie in ``region`` (lon, lat polygon), and their lon, lat."""
-    import shapely
-
-    from georay.camera.geodesy import utm_to_lonlat
-
-    x = grid.west_m + (c0 + np.arange(w) + 0.5) * grid.resolution_m
-    y = grid.north_m - (r0 + np.arange(h) + 0.5) * grid.resolution_m
-    gx, gy = np.meshgrid(x, y)
-    glon, glat = utm_to_lonlat(gx, gy, grid.epsg)
-    return shapely.contains_xy(region, glon, glat), glon, glat
-
-
 class BlockWriter:
     """Adds window results into output blocks and writes each block once all its windows are in.
 
@@ -99,15 +86,20 @@ class BlockWriter:
                 self._flush(bi, bj)
 
     def _flush(self, bi, bj) -> None:
+        import shapely
         from rasterio.windows import Window
 
-        from georay.camera.geodesy import convert_heights
+        from georay.camera.geodesy import convert_heights, utm_to_lonlat
 
         r0, c0, h, w = self._block_slice(bi, bj)
         acc = self.acc.pop((bi, bj), None)
         if acc is None:
             acc = np.zeros((self.bands, h, w))
-        inside, glon, glat = region_cells(self.grid, self.region, r0, c0, h, w)
+        x = self.grid.west_m + (c0 + np.arange(w) + 0.5) * self.grid.resolution_m
+        y = self.grid.north_m - (r0 + np.arange(h) + 0.5) * self.grid.resolution_m
+        gx, gy = np.meshgrid(x, y)
+        glon, glat = utm_to_lonlat(gx, gy, self.grid.epsg)
+        inside = shapely.contains_xy(self.region, glon, glat)
         with np.errstate(invalid="ignore", divide="ignore"):
             dsm = np.where(inside & (acc[2] > 0), acc[0] / acc[2], np.nan)
             sig = np.where(inside & (acc[2] > 0), acc[1] / acc[2], np.nan)
